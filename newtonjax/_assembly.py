@@ -1,0 +1,105 @@
+"""Assembly of one instant's equation system (DESIGN.md section 2).
+
+Produces, over the unknowns x = [acc | joint wrench | contact forces | user unknowns]:
+- the Newton-Euler blocks as the affine map acc = M^-1 (f + B z), with z = x[6 n_bodies:];
+- the masked rows A x = b (joint kinematics always on, equation slots as the state says);
+- the passive joint components pinned to their spring-damper law;
+- the cost Q = 1/2 sum w |L x - t|^2.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+from ._custom_types import Array, Bool, Float
+from ._equations import Equations
+from ._kinematics import joint_coordinates, joint_rows, joint_wrench_map, kinematics, passive_forces
+from ._model import Model
+from ._quantities import Instant
+from ._state import State
+
+
+class System(eqx.Module):
+    """One instant's assembled equations, ready for the solver."""
+
+    inst: Instant
+    bias: Float[Array, " n_acc"]  # f: gravity, gyroscopic, force elements, per body (force, moment)
+    wrench_map: Float[Array, "n_acc n_z"]  # B: body wrenches from z
+    A: Float[Array, "n_rows n_x"]
+    b: Float[Array, " n_rows"]
+    active: Bool[Array, " n_rows"]
+    pinned: Bool[Array, " n_z"]
+    pinned_value: Float[Array, " n_z"]
+    L: Float[Array, "n_cost n_x"]
+    t: Float[Array, " n_cost"]
+    w: Float[Array, " n_cost"]
+    joint_error: Float[Array, " n_joint_rows"]
+    n_joint_rows: int = eqx.field(static=True)
+
+
+def make_instant(model: Model, equations: Equations, state: State, params=None) -> Instant:
+    """World frames and joint coordinates of the state (what quantities read)."""
+    kin = kinematics(model, state.bodies)
+    q, qd = joint_coordinates(model, state.bodies, kin)
+    return Instant(model, equations.layout, state.t, state.bodies, kin, q, qd, params)
+
+
+def _passive_law(model: Model, inst: Instant):
+    """Generalised force of each actuation component under the joint's spring-damper law."""
+    j = np.array(model.free_component_joint, dtype=int)
+    d = np.array(model.free_component_dof, dtype=int)
+    q, qd = inst.joint_q[j, d], inst.joint_qd[j, d]
+    return -model.joint_stiffness[j, d] * (q - model.joint_rest[j, d]) - model.joint_damping[j, d] * qd
+
+
+def assemble(model: Model, equations: Equations, state: State, params=None, inst: Instant | None = None) -> System:
+    """Build the instant's equation system from the model, the table and the state."""
+    layout = equations.layout
+    if inst is None:
+        inst = make_instant(model, equations, state, params)
+    kin = inst.kin
+    nb, n_x = model.n_bodies, layout.n_x
+    n_z = n_x - 6 * nb
+
+    bias = passive_forces(model, state.bodies, kin).reshape(-1)
+    B = jnp.zeros((6 * nb, n_z))
+    if model.n_joints:
+        B = B.at[:, : 6 * model.n_joints].set(joint_wrench_map(model, kin))
+
+    # Rows: joint kinematics (always on), then each equation slot.
+    Aj, bj, err = joint_rows(model, kin)
+    A_parts = [jnp.concatenate([Aj, jnp.zeros((Aj.shape[0], n_z))], 1)]
+    b_parts, act_parts = [bj], [jnp.ones(Aj.shape[0], bool)]
+    for i, slot in enumerate(equations.slots):
+        J, rhs = slot.build(inst, state.slot_data[i])
+        A_parts.append(J)
+        b_parts.append(rhs)
+        act_parts.append(jnp.broadcast_to(state.slot_active[i], rhs.shape))
+
+    # Passive actuation components are pinned to the spring-damper law.
+    free = np.array(model.free_components, dtype=int)
+    pinned = jnp.zeros(n_z, bool)
+    pinned_value = jnp.zeros(n_z)
+    if len(free):
+        pinned = pinned.at[free].set(~state.actuated)
+        pinned_value = pinned_value.at[free].set(jnp.where(state.actuated, 0.0, _passive_law(model, inst)))
+
+    if equations.costs:
+        Ls, ts, ws = [], [], []
+        for i, c in enumerate(equations.costs):
+            L, t = c.build(inst)
+            Ls.append(L)
+            ts.append(t)
+            ws.append(jnp.broadcast_to(state.cost_weight[i], t.shape))
+        L, t, w = jnp.concatenate(Ls), jnp.concatenate(ts), jnp.concatenate(ws)
+    else:
+        L, t, w = jnp.zeros((0, n_x)), jnp.zeros((0,)), jnp.zeros((0,))
+
+    return System(
+        inst=inst, bias=bias, wrench_map=B,
+        A=jnp.concatenate(A_parts), b=jnp.concatenate(b_parts), active=jnp.concatenate(act_parts),
+        pinned=pinned, pinned_value=pinned_value, L=L, t=t, w=w,
+        joint_error=err, n_joint_rows=Aj.shape[0],
+    )

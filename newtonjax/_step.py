@@ -1,0 +1,176 @@
+"""The step: assemble, solve, integrate (DESIGN.md section 6), and rollouts as one `lax.scan`."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._assembly import assemble, make_instant
+from ._custom_types import Array, Float
+from ._equations import Equations, empty_equations
+from ._kinematics import BodyState
+from ._math import quat_derivative, quat_integrate, quat_normalize
+from ._model import Model
+from ._solve import Solution, solve
+from ._state import State
+
+INTEGRATORS = ("euler", "rk4")
+
+
+class StepInfo(eqx.Module):
+    """Per-step diagnostics and outputs (recorded by `rollout`)."""
+
+    constraint_error: Float[Array, ""]  # max joint constraint violation before the step
+    residual: Float[Array, ""]  # KKT residual: max |A x - b| over the active rows
+    joint_wrench: Float[Array, "n_joints 6"]  # wrench components applied by parent on child
+    user: Float[Array, " n_user"]  # values of the user unknowns
+
+
+def accelerations(model: Model, equations: Equations, state: State, params=None):
+    """Solve the instant of `state`: returns `(Solution, System)`."""
+    system = assemble(model, equations, state, params)
+    return solve(model, equations, system), system
+
+
+def _with_bodies(state: State, bodies: BodyState) -> State:
+    return eqx.tree_at(lambda s: s.bodies, state, bodies)
+
+
+def _euler(model, equations, state, params, dt):
+    sol, system = accelerations(model, equations, state, params)
+    b = state.bodies
+    vel = b.vel + dt * sol.acc[:, :3]
+    omega = b.omega + dt * sol.acc[:, 3:]
+    bodies = BodyState(b.pos + dt * vel, quat_integrate(b.quat, omega, dt), vel, omega)
+    return bodies, sol, system
+
+
+def _rk4(model, equations, state, params, dt):
+    b0 = state.bodies
+
+    def deriv(bodies, t):
+        st = eqx.tree_at(lambda s: (s.bodies, s.t), state, (bodies, t))
+        sol, system = accelerations(model, equations, st, params)
+        return (bodies.vel, quat_derivative(bodies.quat, bodies.omega), sol.acc[:, :3], sol.acc[:, 3:]), sol, system
+
+    def shift(k, h):
+        return BodyState(b0.pos + h * k[0], quat_normalize(b0.quat + h * k[1]), b0.vel + h * k[2], b0.omega + h * k[3])
+
+    k1, sol, system = deriv(b0, state.t)
+    k2, _, _ = deriv(shift(k1, dt / 2), state.t + dt / 2)
+    k3, _, _ = deriv(shift(k2, dt / 2), state.t + dt / 2)
+    k4, _, _ = deriv(shift(k3, dt), state.t + dt)
+    k = jax.tree.map(lambda a, b_, c, d: (a + 2 * b_ + 2 * c + d) / 6, k1, k2, k3, k4)
+    return shift(k, dt), sol, system
+
+
+def step(model: Model, state: State, dt, *, equations: Equations | None = None, params=None,
+         integrator: str = "euler") -> tuple[State, StepInfo]:
+    """Advance the state by one step of `dt`.
+
+    **Arguments:**
+    - `model`, `state`: what is simulated and where it is.
+    - `dt`: step size (s).
+    - `equations`: the equation table (default: none, physics alone).
+    - `params`: a pytree handed to equation callbacks (`inst.params`).
+    - `integrator`: "euler" (semi-implicit, default) or "rk4".
+
+    **Returns:** `(new_state, StepInfo)`. Jit it with `equinox.filter_jit`, or use `rollout`.
+    """
+    equations = equations if equations is not None else empty_equations(model)
+    if integrator not in INTEGRATORS:
+        raise ValueError(f"integrator must be one of {INTEGRATORS}, not {integrator!r}")
+    advance = _euler if integrator == "euler" else _rk4
+    bodies, sol, system = advance(model, equations, state, params, jnp.asarray(dt, float))
+    new = eqx.tree_at(lambda s: (s.bodies, s.t, s.n_steps), state, (bodies, state.t + dt, state.n_steps + 1))
+    lay = equations.layout
+    info = StepInfo(
+        constraint_error=jnp.max(jnp.abs(system.joint_error), initial=0.0),
+        residual=sol.residual,
+        joint_wrench=sol.x[lay.joint_offset: lay.contact_offset].reshape(model.n_joints, 6),
+        user=sol.x[lay.user_offset:],
+    )
+    return new, info
+
+
+def energy(model: Model, state: State) -> Float[Array, ""]:
+    """Kinetic + gravitational + spring energy (conserved by a passive model without damping)."""
+    from ._kinematics import kinematics, point_velocity  # noqa: F401  (same stage helpers)
+
+    b = state.bodies
+    kin = kinematics(model, b)
+    r = kin.rot[:-1]
+    J = jnp.einsum("bij,bjk,blk->bil", r, model.inertia, r)
+    ke = 0.5 * jnp.sum(model.mass * jnp.sum(b.vel**2, -1)) + 0.5 * jnp.sum(b.omega * jnp.einsum("bij,bj->bi", J, b.omega))
+    pe = -jnp.sum(model.mass * (b.pos @ model.gravity))
+    if model.n_joints:
+        inst = make_instant(model, empty_equations(model), state)
+        pe = pe + 0.5 * jnp.sum(model.joint_stiffness * (inst.joint_q - model.joint_rest) ** 2)
+    if model.spring_names:
+        ia = np.array([s[0] for s in model.spring_bodies], dtype=int)
+        ib = np.array([s[1] for s in model.spring_bodies], dtype=int)
+        pa = kin.pos[ia] + jnp.einsum("sij,sj->si", kin.rot[ia], model.spring_point_a)
+        pb = kin.pos[ib] + jnp.einsum("sij,sj->si", kin.rot[ib], model.spring_point_b)
+        length = jnp.linalg.norm(pb - pa, axis=-1)
+        pe = pe + 0.5 * jnp.sum(model.spring_stiffness * (length - model.spring_rest) ** 2)
+    return ke + pe
+
+
+class Trajectory(eqx.Module):
+    """A recorded rollout: the initial state plus one record per step (T = n_steps + 1)."""
+
+    t: Float[Array, " T"]
+    pos: Float[Array, "T n_bodies 3"]
+    quat: Float[Array, "T n_bodies 4"]
+    vel: Float[Array, "T n_bodies 3"]
+    omega: Float[Array, "T n_bodies 3"]
+    energy: Float[Array, " T"]
+    constraint_error: Float[Array, " T"]
+    residual: Float[Array, " T"]
+    joint_q: Float[Array, "T n_joints 3"]
+    joint_wrench: Float[Array, "T n_joints 6"]
+
+
+def _record(model, equations, state, info: StepInfo | None):
+    inst = make_instant(model, equations, state)
+    from ._kinematics import joint_rows
+
+    err = jnp.max(jnp.abs(joint_rows(model, inst.kin)[2]), initial=0.0)
+    nj = model.n_joints
+    return dict(
+        t=state.t, pos=state.bodies.pos, quat=state.bodies.quat, vel=state.bodies.vel,
+        omega=state.bodies.omega, energy=energy(model, state), constraint_error=err,
+        residual=jnp.asarray(0.0) if info is None else info.residual,
+        joint_q=inst.joint_q, joint_wrench=jnp.zeros((nj, 6)) if info is None else info.joint_wrench,
+    )
+
+
+@eqx.filter_jit
+def rollout(model: Model, state: State, n_steps: int, dt, *, equations: Equations | None = None,
+            params=None, integrator: str = "euler", control: Callable | None = None):
+    """Simulate `n_steps` steps of `dt` as one jitted `lax.scan`.
+
+    **Arguments:**
+    - `model`, `state`, `dt`, `equations`, `params`, `integrator`: as for `step`.
+    - `n_steps`: number of steps (static).
+    - `control`: optional `control(state, params) -> state`, run before each step (how a
+      control algorithm switches equations); must keep the state's structure.
+
+    **Returns:** `(final_state, Trajectory)`.
+    """
+    equations = equations if equations is not None else empty_equations(model)
+
+    def body(st, _):
+        if control is not None:
+            st = control(st, params)
+        new, info = step(model, st, dt, equations=equations, params=params, integrator=integrator)
+        return new, _record(model, equations, new, info)
+
+    final, recs = jax.lax.scan(body, state, None, length=n_steps)
+    first = _record(model, equations, state, None)
+    traj = Trajectory(**{k: jnp.concatenate([jnp.asarray(first[k])[None], recs[k]]) for k in first})
+    return final, traj
