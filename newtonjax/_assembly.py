@@ -54,8 +54,9 @@ def _passive_law(model: Model, inst: Instant):
     return -model.joint_stiffness[j, d] * (q - model.joint_rest[j, d]) - model.joint_damping[j, d] * qd
 
 
-def assemble(model: Model, equations: Equations, state: State, params=None, inst: Instant | None = None) -> System:
-    """Build the instant's equation system from the model, the table and the state."""
+def assemble(model: Model, equations: Equations, state: State, params=None, inst: Instant | None = None,
+             dt=None) -> System:
+    """Build the instant's equation system (`dt`: velocity-level joint rows for that step)."""
     layout = equations.layout
     if inst is None:
         inst = make_instant(model, equations, state, params)
@@ -69,7 +70,7 @@ def assemble(model: Model, equations: Equations, state: State, params=None, inst
         B = B.at[:, : 6 * model.n_joints].set(joint_wrench_map(model, kin))
 
     # Rows: joint kinematics (always on), then each equation slot.
-    Aj, bj, err = joint_rows(model, kin)
+    Aj, bj, err = joint_rows(model, kin, dt)
     A_parts = [jnp.concatenate([Aj, jnp.zeros((Aj.shape[0], n_z))], 1)]
     b_parts, act_parts = [bj], [jnp.ones(Aj.shape[0], bool)]
     for i, slot in enumerate(equations.slots):

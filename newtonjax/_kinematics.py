@@ -78,8 +78,17 @@ def point_velocity(kin: Kinematics, body, arm):
     return kin.vel[body] + jnp.cross(kin.omega[body], arm)
 
 
-def joint_rows(model: Model, kin: Kinematics):
-    """Acceleration-level joint rows `A acc = b` (with Baumgarte terms) and position errors.
+def joint_rows(model: Model, kin: Kinematics, dt=None):
+    """Joint rows `A acc = b` and position errors.
+
+    With `dt=None` the rows are the second derivative of the constraints with Baumgarte
+    terms of time constant `baumgarte_time` (a smooth vector field, for RK4). With a step
+    `dt` they are velocity-level rows for semi-implicit Euler: the velocity after the step,
+    v + dt acc, must have constraint rate -C / dt, removing the whole position error over
+    the step. The curvature term is then left out: an explicit centripetal acceleration
+    lengthens each step's velocity by (1 + |w dt|^2), which pumps energy into fast-turning
+    links (a 5-link chain blows up within 10 s at 1 ms); the velocity-level row keeps
+    energy bounded instead (see tests/test_dynamics.py for the measured figures).
 
     **Returns:** `(A, b, err)` with `A` of shape (n_joint_rows, 6 n_bodies) over the body
     accelerations (a_i, alpha_i interleaved per body), and `err` the position-level
@@ -89,7 +98,12 @@ def joint_rows(model: Model, kin: Kinematics):
     par = np.array(model.joint_parent, dtype=int)
     chi = np.array(model.joint_child, dtype=int)
     tb = model.baumgarte_time
-    kp, kd = 1.0 / tb**2, 2.0 / tb
+
+    def row_rhs(bias, Cd, C):
+        if dt is None:
+            return -bias - (2.0 / tb) * Cd - C / tb**2
+        return -(Cd + C / dt) / dt
+
     w = kin.omega
     eye = jnp.broadcast_to(jnp.eye(3), (len(point), 3, 3))
     zeros3 = lambda n: jnp.zeros((n, 3))  # noqa: E731
@@ -102,7 +116,7 @@ def joint_rows(model: Model, kin: Kinematics):
         C = kin.point_p[j] - kin.point_c[j]
         Cd = point_velocity(kin, par[j], cp) - point_velocity(kin, chi[j], cc)
         bias = jnp.cross(wp, jnp.cross(wp, cp)) - jnp.cross(wc, jnp.cross(wc, cc))
-        rhs = -bias - kd * Cd - kp * C
+        rhs = row_rhs(bias, Cd, C)
         cpar = jnp.concatenate([eye, -skew(cp)], -1)  # (n, 3, 6)
         cchi = jnp.concatenate([-eye, skew(cc)], -1)
         blocks.append((cpar.reshape(-1, 6), cchi.reshape(-1, 6), rhs.reshape(-1), C.reshape(-1), np.repeat(j, 3)))
@@ -115,7 +129,7 @@ def joint_rows(model: Model, kin: Kinematics):
         C = jnp.sum(u * v, -1)
         Cd = jnp.sum((wp - wc) * n, -1)
         bias = jnp.sum((wp - wc) * (jnp.cross(jnp.cross(wp, u), v) + jnp.cross(u, jnp.cross(wc, v))), -1)
-        rhs = -bias - kd * Cd - kp * C
+        rhs = row_rhs(bias, Cd, C)
         z = zeros3(len(j))
         blocks.append((jnp.concatenate([z, n], -1), jnp.concatenate([z, -n], -1), rhs, C, j))
     if len(line):
@@ -133,7 +147,7 @@ def joint_rows(model: Model, kin: Kinematics):
             + 2 * jnp.sum(wb * dd, -1)
             + jnp.sum(b * (jnp.cross(wc, jnp.cross(wc, cc)) - jnp.cross(wp, jnp.cross(wp, cp))), -1)
         )
-        rhs = -bias - kd * Cd - kp * C
+        rhs = row_rhs(bias, Cd, C)
         blocks.append((
             jnp.concatenate([-b, jnp.cross(b, d + cp)], -1),
             jnp.concatenate([b, jnp.cross(cc, b)], -1),

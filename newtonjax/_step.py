@@ -30,9 +30,12 @@ class StepInfo(eqx.Module):
     user: Float[Array, " n_user"]  # values of the user unknowns
 
 
-def accelerations(model: Model, equations: Equations, state: State, params=None):
-    """Solve the instant of `state`: returns `(Solution, System)`."""
-    system = assemble(model, equations, state, params)
+def accelerations(model: Model, equations: Equations, state: State, params=None, dt=None):
+    """Solve the instant of `state`: returns `(Solution, System)`.
+
+    With `dt`, joint rows are velocity-level for a semi-implicit Euler step of `dt`.
+    """
+    system = assemble(model, equations, state, params, dt=dt)
     return solve(model, equations, system), system
 
 
@@ -41,7 +44,7 @@ def _with_bodies(state: State, bodies: BodyState) -> State:
 
 
 def _euler(model, equations, state, params, dt):
-    sol, system = accelerations(model, equations, state, params)
+    sol, system = accelerations(model, equations, state, params, dt)
     b = state.bodies
     vel = b.vel + dt * sol.acc[:, :3]
     omega = b.omega + dt * sol.acc[:, 3:]
