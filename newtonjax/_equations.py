@@ -147,7 +147,7 @@ class Equations(eqx.Module):
     layout: Layout = eqx.field(static=True)
     slots: tuple[Equation, ...]
     costs: tuple[CostTerm, ...]
-    force_regularization: float = eqx.field(static=True, default=1e-8)
+    force_regularization: float = eqx.field(static=True, default=1e-12)
 
     @property
     def slot_names(self) -> tuple[str, ...]:
@@ -175,11 +175,12 @@ class EquationSystem:
     **Arguments:**
     - `model`: the model the equations talk about (names are checked against it).
     - `n_contacts`: contact slots the layout reserves (filled in by the contact stage).
-    - `force_regularization`: weight of the `1/2 eps |forces|^2` term that picks the smallest
-      internal forces where the equations leave them open (scaled by the cost's size).
+    - `force_regularization`: relative weight of the `1/2 eps |forces|^2` term that picks
+      the smallest internal forces where the equations and Q leave them open (relative to
+      each unknown's curvature in Q).
     """
 
-    def __init__(self, model: Model, *, n_contacts: int = 0, force_regularization: float = 1e-8):
+    def __init__(self, model: Model, *, n_contacts: int = 0, force_regularization: float = 1e-12):
         self.model = model
         self.n_contacts = n_contacts
         self.force_regularization = force_regularization

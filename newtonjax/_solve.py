@@ -1,17 +1,21 @@
 """The solve: minimise Q subject to the active rows, with the Newton-Euler blocks eliminated.
 
 Newton-Euler (always active, 6 per body) is used to eliminate the accelerations with the
-block-diagonal mass matrix: acc = M^-1 (f + B z). Pinned (passive) joint components are
-substituted. What is left is a strictly convex QP in y (the free part of z) with masked
-equality rows, solved in range space:
+block-diagonal mass matrix: acc = M^-1 (f + B z), z = the forces and user unknowns.
+Pinned (passive) joint components are substituted. What is left is a convex QP in y (the
+free part of z) with masked equality rows D (A y - b) = 0:
 
-    H y + g + A^T D mu = 0,   D (A y - b) = 0,
-    (D A H^-1 A^T D + cfm D + (I - D)) mu = -D (b + A H^-1 g).
+- no cost terms (physics alone, Q = 1/2 |z|^2): range space, H = I,
+  (D A A^T D + cfm D + (I - D)) mu = -D b, by Cholesky;
+- with cost terms: the masked KKT matrix [[H, A^T D], [D A, -(I - D) - cfm D]], by LU with
+  pivoting, after equilibration. H = L^T W L is singular wherever only the rows fix a
+  direction (a user unknown, a loop's internal forces), which the KKT form tolerates.
 
 Inactive rows read mu_r = 0. Redundant active rows (closed loops, four coplanar contact
-corners) make D A H^-1 A^T D singular; the small constraint-force-mixing term cfm (relative
-to the rows' diagonal) keeps the Cholesky factorisation defined and resolves them in the
-least-squares sense, with a residual of order cfm on consistent rows.
+corners) make the row block singular; the small constraint-force-mixing term cfm keeps the
+factorisation defined and resolves them in the least-squares sense, with a residual of
+order cfm on consistent rows. A relative 1e-12 regularisation of the forces picks the
+smallest internal forces where Q leaves them open.
 """
 
 from __future__ import annotations
@@ -45,6 +49,52 @@ def _apply_inv_mass(model: Model, inv_inertia_world, Y):
     return jnp.concatenate([lin, ang], 1).reshape(Y.shape)
 
 
+def _solve_range_space(Ay, by, D):
+    """Q = 1/2 |z|^2 only (no cost terms): H = I, so solve (D A A^T D) mu = -D b by Cholesky."""
+    if Ay.shape[0] == 0:
+        return jnp.zeros(Ay.shape[1])
+    S = Ay @ Ay.T
+    diag = jnp.diag(S)
+    scale = jnp.sum(diag * D) / jnp.maximum(jnp.sum(D), 1.0)
+    K = D[:, None] * S * D[None, :] + jnp.diag(D * (CFM * diag + 1e-20 * scale) + (1.0 - D))
+    mu = jsl.cho_solve(jsl.cho_factor(K, lower=True), -D * by)
+    return -(Ay.T @ (D * mu))
+
+
+def _solve_kkt(system, Ay, by, D, keep, x0, n_acc, P, force_regularization):
+    """With cost terms: the masked KKT system, solved by LU with pivoting.
+
+    H = L_y^T W L_y is often singular where only the rows fix a direction (a user unknown
+    defined by its equation, internal forces of a loop); the range-space method would need
+    H^-1 there, while the KKT matrix stays well-posed as long as the active rows pin those
+    directions down. The small regularisation picks the smallest internal forces.
+    """
+    Ly = (system.L[:, :n_acc] @ P + system.L[:, n_acc:]) * keep
+    r0 = system.L @ x0 - system.t
+    WLy = system.w[:, None] * Ly
+    Hq = Ly.T @ WLy
+    hd = jnp.diag(Hq)
+    hbar = jnp.mean(hd) + 1e-30
+    eps = force_regularization * (hd + 1e-2 * hbar)
+    H = Hq + jnp.diag(eps * keep + hbar * (1.0 - keep))
+    g = WLy.T @ r0
+    n_y, n_r = H.shape[0], Ay.shape[0]
+    # Compliance on active rows (scaled like the rows' Schur complement |A_r|^2 / hbar)
+    # keeps redundant rows solvable; inactive rows read mu_r = 0.
+    # Equilibrate the unknowns by sqrt(mean diag H) and the rows to unit length before the
+    # LU: the rows mix accelerations of light feet with forces on the torso.
+    sy = jnp.full(n_y, 1.0 / jnp.sqrt(hbar))
+    As = Ay * sy[None, :]
+    row2 = jnp.sum(As * As, -1)
+    sr = 1.0 / jnp.sqrt(row2 + (row2 == 0))
+    As = As * sr[:, None]
+    c22 = -(1.0 - D) - D * CFM
+    Hs = H * sy[:, None] * sy[None, :]
+    K = jnp.block([[Hs, As.T * D[None, :]], [D[:, None] * As, jnp.diag(c22)]])
+    sol = jnp.linalg.solve(K, jnp.concatenate([-g * sy, D * by * sr]))
+    return sol[:n_y] * sy
+
+
 def solve(model: Model, equations: Equations, system: System) -> Solution:
     """Solve the instant's equation system for the accelerations and forces."""
     nb = model.n_bodies
@@ -62,32 +112,9 @@ def solve(model: Model, equations: Equations, system: System) -> Solution:
     D = system.active.astype(P.dtype)
 
     if system.L.shape[0]:
-        Ly = (system.L[:, :n_acc] @ P + system.L[:, n_acc:]) * keep
-        r0 = system.L @ x0 - system.t
-        WLy = system.w[:, None] * Ly
-        Hq = Ly.T @ WLy
-        eps = equations.force_regularization * (1.0 + jnp.trace(Hq) / Hq.shape[0])
-        H = Hq + jnp.diag(eps * keep + (1.0 - keep))
-        g = WLy.T @ r0
-        cho = jsl.cho_factor(H, lower=True)
-        Hinv_At = jsl.cho_solve(cho, Ay.T)
-        Hinv_g = jsl.cho_solve(cho, g)
+        y = _solve_kkt(system, Ay, by, D, keep, x0, n_acc, P, equations.force_regularization)
     else:
-        # Q = 1/2 |z|^2 only: H is diagonal, and the solve is independent of its scale.
-        h = keep + (1.0 - keep)
-        Hinv_At = Ay.T / h[:, None]
-        Hinv_g = jnp.zeros_like(h)
-
-    if Ay.shape[0]:
-        S = Ay @ Hinv_At
-        diag = jnp.diag(S)
-        scale = jnp.sum(diag * D) / jnp.maximum(jnp.sum(D), 1.0)
-        K = D[:, None] * S * D[None, :] + jnp.diag(D * (CFM * diag + 1e-20 * scale) + (1.0 - D))
-        rhs = -D * (by + Ay @ Hinv_g)
-        mu = jsl.cho_solve(jsl.cho_factor(K, lower=True), rhs)
-        y = -(Hinv_g + Hinv_At @ (D * mu))
-    else:
-        y = -Hinv_g
+        y = _solve_range_space(Ay, by, D)
     z = keep * y + s
     acc = P @ z + p0
     x = jnp.concatenate([acc, z])
