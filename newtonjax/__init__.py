@@ -19,8 +19,21 @@ from ._equations import (  # noqa: E402
     PDEquation as PDEquation,
     empty_equations as empty_equations,
 )
+from ._io import (  # noqa: E402
+    dump_model_spec as dump_model_spec,
+    dumps_model_spec as dumps_model_spec,
+    load_model_spec as load_model_spec,
+    loads_model_spec as loads_model_spec,
+    validate_spec as validate_spec,
+)
 from ._kinematics import BodyState as BodyState  # noqa: E402
 from ._model import Model as Model, build_model as build_model  # noqa: E402
+from ._output import (  # noqa: E402
+    OutputExistsError as OutputExistsError,
+    save_json as save_json,
+    save_trajectory as save_trajectory,
+)
+from ._plot import plot_trajectory as plot_trajectory  # noqa: E402
 from ._quantities import (  # noqa: E402
     COM as COM,
     BodyAccelerations as BodyAccelerations,
@@ -56,3 +69,25 @@ from ._step import (  # noqa: E402
     rollout as rollout,
     step as step,
 )
+from .models import example_path as example_path, list_examples as list_examples  # noqa: E402
+
+
+def load_model(source) -> Model:
+    """Load and build a model from a TOML file, or a bundled example by name.
+
+    **Arguments:**
+    - `source`: a path to a model file, or the name of an example (`list_examples()`).
+
+    **Returns:** the built `Model`. Raises `ModelError` naming the file, entry and field
+    of anything wrong with the file.
+    """
+    import pathlib
+
+    path = pathlib.Path(source)
+    if not path.exists() and len(path.parts) == 1 and path.suffix in ("", ".toml"):
+        if path.stem in list_examples():
+            path = example_path(path.stem)
+        elif path.suffix == "":
+            raise ModelError(f"no model file '{source}' and no bundled example of that name; "
+                             f"examples: {', '.join(list_examples())}")
+    return build_model(load_model_spec(path))

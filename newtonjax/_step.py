@@ -12,7 +12,7 @@ import numpy as np
 from ._assembly import assemble, make_instant
 from ._custom_types import Array, Float
 from ._equations import Equations, empty_equations
-from ._kinematics import BodyState
+from ._kinematics import BodyState, joint_rows
 from ._math import quat_derivative, quat_integrate, quat_normalize
 from ._model import Model
 from ._solve import Solution, solve
@@ -100,18 +100,20 @@ def step(model: Model, state: State, dt, *, equations: Equations | None = None, 
     return new, info
 
 
-def energy(model: Model, state: State) -> Float[Array, ""]:
-    """Kinetic + gravitational + spring energy (conserved by a passive model without damping)."""
-    from ._kinematics import kinematics, point_velocity  # noqa: F401  (same stage helpers)
+def energy(model: Model, state: State, inst=None) -> Float[Array, ""]:
+    """Kinetic + gravitational + spring energy (conserved by a passive model without damping).
 
+    `inst` (from `make_instant`) may be passed to reuse its kinematics.
+    """
     b = state.bodies
-    kin = kinematics(model, b)
+    if inst is None:
+        inst = make_instant(model, empty_equations(model), state)
+    kin = inst.kin
     r = kin.rot[:-1]
     J = jnp.einsum("bij,bjk,blk->bil", r, model.inertia, r)
     ke = 0.5 * jnp.sum(model.mass * jnp.sum(b.vel**2, -1)) + 0.5 * jnp.sum(b.omega * jnp.einsum("bij,bj->bi", J, b.omega))
     pe = -jnp.sum(model.mass * (b.pos @ model.gravity))
     if model.n_joints:
-        inst = make_instant(model, empty_equations(model), state)
         pe = pe + 0.5 * jnp.sum(model.joint_stiffness * (inst.joint_q - model.joint_rest) ** 2)
     if model.spring_names:
         ia = np.array([s[0] for s in model.spring_bodies], dtype=int)
@@ -140,13 +142,11 @@ class Trajectory(eqx.Module):
 
 def _record(model, equations, state, info: StepInfo | None):
     inst = make_instant(model, equations, state)
-    from ._kinematics import joint_rows
-
     err = jnp.max(jnp.abs(joint_rows(model, inst.kin)[2]), initial=0.0)
     nj = model.n_joints
     return dict(
         t=state.t, pos=state.bodies.pos, quat=state.bodies.quat, vel=state.bodies.vel,
-        omega=state.bodies.omega, energy=energy(model, state), constraint_error=err,
+        omega=state.bodies.omega, energy=energy(model, state, inst), constraint_error=err,
         residual=jnp.asarray(0.0) if info is None else info.residual,
         joint_q=inst.joint_q, joint_wrench=jnp.zeros((nj, 6)) if info is None else info.joint_wrench,
     )

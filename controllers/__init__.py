@@ -1,0 +1,1 @@
+"""Control algorithms: finite-state machines over equation slots (issue 4)."""

@@ -1,0 +1,90 @@
+"""Writing results: whole files or nothing (temporary file, then rename)."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import pathlib
+import tempfile
+
+import numpy as np
+
+from ._model import Model
+from ._step import Trajectory
+
+
+class OutputExistsError(FileExistsError):
+    """An output file exists and overwriting was not asked for."""
+
+
+def check_writable(path, force: bool = False) -> pathlib.Path:
+    """Refuse to overwrite an existing file unless `force`; create the parent folder."""
+    path = pathlib.Path(path)
+    if path.exists() and not force:
+        raise OutputExistsError(f"{path} exists; pass --force (force=True) to overwrite it")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+@contextlib.contextmanager
+def atomic_path(path, force: bool = False):
+    """Yield a temporary path beside `path`; rename it onto `path` only if the block succeeds."""
+    path = check_writable(path, force)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
+    os.close(fd)
+    try:
+        yield pathlib.Path(tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def trajectory_arrays(model: Model, traj: Trajectory, **extra) -> dict[str, np.ndarray]:
+    """The npz fields of a trajectory (see `save_trajectory`)."""
+    arrays = {
+        "t": np.asarray(traj.t),
+        "body_names": np.array(model.body_names),
+        "body_mass": np.asarray(model.mass),
+        "pos": np.asarray(traj.pos),
+        "quat": np.asarray(traj.quat),
+        "vel": np.asarray(traj.vel),
+        "omega": np.asarray(traj.omega),
+        "energy": np.asarray(traj.energy),
+        "constraint_error": np.asarray(traj.constraint_error),
+        "residual": np.asarray(traj.residual),
+        "joint_names": np.array(model.joint_names),
+        "joint_kinds": np.array(model.joint_kinds),
+        "joint_q": np.asarray(traj.joint_q),
+        "joint_wrench": np.asarray(traj.joint_wrench),
+    }
+    arrays.update({k: np.asarray(v) for k, v in extra.items()})
+    return arrays
+
+
+def save_trajectory(path, model: Model, traj: Trajectory, *, force: bool = False, **extra) -> pathlib.Path:
+    """Write a trajectory as an npz, atomically.
+
+    **Arguments:**
+    - `path`: the `.npz` file.
+    - `model`, `traj`: what was simulated and its record.
+    - `force`: overwrite an existing file.
+    - `extra`: more arrays to store.
+
+    **Returns:** the path. Fields: `t` (T,), `body_names` (N,), `body_mass` (N,), `pos`
+    (T,N,3), `quat` (T,N,4 wxyz), `vel` (T,N,3), `omega` (T,N,3, world frame), `energy` (T,),
+    `constraint_error` (T,), `residual` (T,), `joint_names`, `joint_kinds`, `joint_q`
+    (T,J,3), `joint_wrench` (T,J,6).
+    """
+    with atomic_path(path, force) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, **trajectory_arrays(model, traj, **extra))
+    return pathlib.Path(path)
+
+
+def save_json(path, data, *, force: bool = False) -> pathlib.Path:
+    """Write JSON atomically."""
+    with atomic_path(path, force) as tmp:
+        tmp.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+    return pathlib.Path(path)

@@ -1,0 +1,49 @@
+"""Plots of a trajectory: where people would rather look than read."""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from ._model import Model  # noqa: E402
+from ._step import Trajectory  # noqa: E402
+
+
+def plot_trajectory(model: Model, traj: Trajectory, path=None, title: str | None = None):
+    """Body COM paths (x-z and x-y), energy and constraint error over time.
+
+    **Arguments:**
+    - `model`, `traj`: what was simulated and its record.
+    - `path`: if given, the figure is saved there (PNG) and closed.
+    - `title`: figure title (default: the model's name).
+
+    **Returns:** the matplotlib `Figure` (None once saved to `path`).
+    """
+    t = np.asarray(traj.t)
+    pos = np.asarray(traj.pos)
+    fig, ax = plt.subplots(2, 2, figsize=(11, 7.5), constrained_layout=True)
+    for i, name in enumerate(model.body_names):
+        ax[0, 0].plot(pos[:, i, 0], pos[:, i, 2], lw=1, label=name)
+        ax[0, 1].plot(t, pos[:, i, 2], lw=1, label=name)
+    ax[0, 0].set(xlabel="x (m)", ylabel="z (m)", title="centre-of-mass paths (side view)")
+    ax[0, 0].set_aspect("equal", adjustable="datalim")
+    ax[0, 1].set(xlabel="t (s)", ylabel="z (m)", title="heights")
+    if model.n_bodies <= 10:
+        ax[0, 1].legend(fontsize=7, loc="best")
+    e = np.asarray(traj.energy)
+    ax[1, 0].plot(t, e - e[0], lw=1)
+    ax[1, 0].set(xlabel="t (s)", ylabel="E - E(0) (J)", title="energy change")
+    ce = np.asarray(traj.constraint_error)
+    ax[1, 1].semilogy(t, np.maximum(ce, 1e-16), lw=1, label="joint constraint error")
+    ax[1, 1].semilogy(t, np.maximum(np.asarray(traj.residual), 1e-16), lw=1, label="solver residual")
+    ax[1, 1].set(xlabel="t (s)", title="constraint error and residual")
+    ax[1, 1].legend(fontsize=8)
+    fig.suptitle(title or model.name)
+    if path is not None:
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        return None
+    return fig

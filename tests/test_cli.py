@@ -1,0 +1,90 @@
+"""`newtonjax simulate` end to end, and its errors."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from newtonjax_cli import main
+
+REQUIRED = ("t", "body_names", "body_mass", "pos", "quat", "vel", "omega", "energy", "constraint_error")
+
+
+def test_simulate_writes_npz_and_plot(tmp_path, capsys):
+    out, png = tmp_path / "dp.npz", tmp_path / "dp.png"
+    rc = main(["simulate", "double_pendulum", "--seconds", "0.5", "--dt", "0.001", "--out", str(out), "--plot", str(png)])
+    assert rc == 0
+    data = np.load(out)
+    for key in REQUIRED:
+        assert key in data, key
+    T, N = 501, 2
+    assert data["t"].shape == (T,)
+    assert data["pos"].shape == (T, N, 3) and data["quat"].shape == (T, N, 4)
+    assert data["vel"].shape == (T, N, 3) and data["omega"].shape == (T, N, 3)
+    assert data["energy"].shape == (T,) and data["constraint_error"].shape == (T,)
+    assert list(data["body_names"]) == ["upper", "lower"]
+    np.testing.assert_allclose(data["body_mass"], [1.0, 1.0])
+    np.testing.assert_allclose(np.linalg.norm(data["quat"], axis=-1), 1.0, atol=1e-12)
+    assert data["pos"][-1, 1, 2] < -0.5  # the lower link swung down
+    assert png.stat().st_size > 10_000
+    text = capsys.readouterr().out
+    for word in ("bodies", "joints", "unknowns", "equations active", "steps", "events", "max solver residual", "wall time"):
+        assert word in text
+
+
+def test_simulate_rk4_from_a_model_file(tmp_path):
+    model = tmp_path / "p.toml"
+    model.write_text(
+        'name = "p"\n[[bodies]]\nname = "rod"\nmass = 1.0\ninertia = [0.084, 0.084, 0.0004]\n'
+        'position = [0.0, 0.0, -0.5]\n[[joints]]\nname = "pin"\nkind = "revolute"\nparent = "world"\n'
+        'child = "rod"\nanchor = [0.0, 0.0, 0.0]\naxis = [0.0, 1.0, 0.0]\n'
+    )
+    out = tmp_path / "p.npz"
+    assert main(["simulate", str(model), "--seconds", "0.2", "--integrator", "rk4", "--out", str(out)]) == 0
+    data = np.load(out)
+    # Hanging at rest: it stays there.
+    np.testing.assert_allclose(data["pos"][-1, 0], [0, 0, -0.5], atol=1e-9)
+
+
+def test_existing_output_needs_force(tmp_path, capsys):
+    out = tmp_path / "x.npz"
+    out.write_bytes(b"keep me")
+    rc = main(["simulate", "pendulum", "--seconds", "0.01", "--out", str(out)])
+    assert rc == 2
+    assert out.read_bytes() == b"keep me"
+    assert "--force" in capsys.readouterr().err
+    assert main(["simulate", "pendulum", "--seconds", "0.01", "--out", str(out), "--force"]) == 0
+    assert "t" in np.load(out)
+
+
+@pytest.mark.parametrize(
+    "text,needle",
+    [
+        ('name = "x"\n[[bodies]\n', "line"),
+        ('name = "x"\n[[bodies]]\nname = "a"\nmas = 1.0\ninertia = [1.0, 1.0, 1.0]\nposition = [0, 0, 0]\n', "did you mean"),
+        ('name = "x"\n[[bodies]]\nname = "a"\nmass = -1.0\ninertia = [1.0, 1.0, 1.0]\nposition = [0, 0, 0]\n', "mass"),
+    ],
+)
+def test_bad_model_file_is_one_clear_line_without_traceback(tmp_path, text, needle):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text)
+    proc = subprocess.run([sys.executable, "-m", "newtonjax_cli", "simulate", str(bad), "--seconds", "0.1", "--out", str(tmp_path / "o.npz")],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr
+    assert "bad.toml" in proc.stderr and needle in proc.stderr
+    assert not (tmp_path / "o.npz").exists()
+
+
+def test_unknown_example_lists_the_examples(capsys):
+    assert main(["simulate", "no_such_model", "--seconds", "0.1", "--out", "/tmp/never.npz"]) == 2
+    err = capsys.readouterr().err
+    assert "no_such_model" in err
+
+
+def test_examples_command_lists_bundled_models(capsys):
+    assert main(["examples"]) == 0
+    out = capsys.readouterr().out
+    for name in ("pendulum", "double_pendulum", "spinning_box", "four_bar", "chain5", "tree9"):
+        assert name in out

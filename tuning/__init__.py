@@ -1,0 +1,1 @@
+"""Tuning: metrics, objectives and optimistix loops (issue 6)."""
