@@ -201,3 +201,64 @@ def test_rk4_converges_at_fourth_order():
     print(f"rk4 errors {errs}, observed order {order:.2f}")
     # Baumgarte terms are part of the vector field, so RK4 keeps its order.
     assert order > 3.5
+
+
+def test_prismatic_slider_spring_frequency_and_incline():
+    # A block on a prismatic joint along x with a spring: x(t) = x0 cos(sqrt(k/m) t).
+    m, k = 2.0, 50.0
+    spec = ModelSpec(
+        "slider",
+        (BodySpec("block", m, box_inertia(m, 0.1, 0.1, 0.1), np.array([0.1, 0, 0])),),
+        (nj.JointSpec("rail", "prismatic", "world", "block", np.array([0.1, 0, 0]), (np.array([1.0, 0, 0]),),
+                      stiffness=(k,), rest=(-0.1,)),),
+        gravity=np.array([0, 0, -9.81]),
+    )
+    model, _, tr = _run(spec, 2000, 1e-3, integrator="rk4")
+    t = np.asarray(tr.t)
+    np.testing.assert_allclose(np.asarray(tr.pos[:, 0, 0]), 0.1 * np.cos(np.sqrt(k / m) * t), atol=1e-7)
+    np.testing.assert_allclose(np.asarray(tr.pos[:, 0, 1:]), 0.0, atol=1e-9)  # gravity held by the rail
+    # Rail tilted 30 degrees down: slides at g sin(30).
+    th = np.radians(30)
+    axis = np.array([np.cos(th), 0, -np.sin(th)])
+    spec = dataclasses.replace(spec, joints=(nj.JointSpec("rail", "prismatic", "world", "block", np.array([0.1, 0, 0]), (axis,)),))
+    model, _, tr = _run(spec, 1000, 1e-3, integrator="rk4")
+    s = np.asarray(tr.joint_q[:, 0, 0])
+    np.testing.assert_allclose(s, 0.5 * 9.81 * np.sin(th) * np.asarray(tr.t) ** 2, atol=1e-7)
+
+
+def test_fixed_joint_welds_bodies():
+    # Two boxes welded together and spun freely: they move as one rigid body, so angular
+    # momentum about the common COM is conserved and the relative pose never changes.
+    Ib = box_inertia(1.0, 0.2, 0.1, 0.1)
+    bodies = (BodySpec("a", 1.0, Ib, np.array([-0.1, 0, 0])), BodySpec("b", 3.0, 3 * Ib, np.array([0.1, 0, 0])))
+    spec = ModelSpec("weld", bodies, (nj.JointSpec("w", "fixed", "a", "b", np.zeros(3)),), gravity=np.zeros(3))
+    from bank import with_rigid_motion
+
+    spec = with_rigid_motion(spec, [0.3, 2.0, 1.0], ref=np.array([0.05, 0, 0]))
+    model, _, tr = _run(spec, 2000, 1e-3, integrator="rk4")
+    d = np.asarray(tr.pos[:, 1] - tr.pos[:, 0])
+    np.testing.assert_allclose(np.linalg.norm(d, axis=-1), 0.2, atol=1e-8)
+    qa, qb = np.asarray(tr.quat[:, 0]), np.asarray(tr.quat[:, 1])
+    np.testing.assert_allclose(np.abs(np.sum(qa * qb, -1)), 1.0, atol=1e-9)
+    R = np.asarray(quat_to_matrix(tr.quat))
+    com = (1.0 * np.asarray(tr.pos[:, 0]) + 3.0 * np.asarray(tr.pos[:, 1])) / 4
+    w = np.asarray(tr.omega)
+    v = np.asarray(tr.vel)
+    L = sum(np.einsum("tij,jk,tlk,tl->ti", R[:, i], Ibi, R[:, i], w[:, i]) + mi * np.cross(np.asarray(tr.pos[:, i]) - com, v[:, i])
+            for i, (mi, Ibi) in enumerate(((1.0, Ib), (3.0, 3 * Ib))))
+    assert np.max(np.linalg.norm(L - L[0], axis=-1)) / np.linalg.norm(L[0]) < 1e-7
+
+
+def test_spring_element_between_free_bodies():
+    # Two free spheres joined by a spring (no gravity): the separation oscillates at
+    # sqrt(k / mu), mu the reduced mass, about the rest length.
+    m1, m2, k, L0 = 1.0, 3.0, 40.0, 0.5
+    Is = lambda m: np.eye(3) * 0.4 * m * 0.05**2  # noqa: E731
+    bodies = (BodySpec("p", m1, Is(m1), np.array([0.0, 0, 0])), BodySpec("q", m2, Is(m2), np.array([0.6, 0, 0])))
+    spec = ModelSpec("spring", bodies, (), (nj.SpringSpec("s", "p", np.zeros(3), "q", np.zeros(3), k, 0.0, L0),), gravity=np.zeros(3))
+    model, _, tr = _run(spec, 3000, 1e-3, integrator="rk4")
+    sep = np.asarray(tr.pos[:, 1, 0] - tr.pos[:, 0, 0])
+    mu = m1 * m2 / (m1 + m2)
+    np.testing.assert_allclose(sep, L0 + 0.1 * np.cos(np.sqrt(k / mu) * np.asarray(tr.t)), atol=1e-7)
+    com = (m1 * np.asarray(tr.pos[:, 0]) + m2 * np.asarray(tr.pos[:, 1])) / (m1 + m2)
+    np.testing.assert_allclose(com, np.broadcast_to(com[0], com.shape), atol=1e-12)
