@@ -13,6 +13,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
+from ._contact import ContactGeom, contact_geometry, contact_rows, contact_wrench_map
 from ._custom_types import Array, Bool, Float
 from ._equations import Equations
 from ._kinematics import joint_coordinates, joint_rows, joint_wrench_map, kinematics, passive_forces
@@ -36,6 +37,7 @@ class System(eqx.Module):
     t: Float[Array, " n_cost"]
     w: Float[Array, " n_cost"]
     joint_error: Float[Array, " n_joint_rows"]
+    geom: ContactGeom | None
     n_joint_rows: int = eqx.field(static=True)
 
 
@@ -55,39 +57,61 @@ def _passive_law(model: Model, inst: Instant):
 
 
 def assemble(model: Model, equations: Equations, state: State, params=None, inst: Instant | None = None,
-             dt=None) -> System:
-    """Build the instant's equation system (`dt`: velocity-level joint rows for that step)."""
+             dt=None, impulse: bool = False, vn_target=None) -> System:
+    """Build the instant's equation system.
+
+    - `dt`: velocity-level joint and contact rows for a semi-implicit step of `dt`.
+    - `impulse`: the impact problem instead (DESIGN.md section 5): the same rows with
+      velocity jumps for accelerations (dt = 1) and impulses for forces; no gravity or
+      other smooth forces, actuators and springs give no impulse, control equations and
+      Q are off, joints stay together in velocity, and contacts reach `vn_target`.
+    """
     layout = equations.layout
     if inst is None:
         inst = make_instant(model, equations, state, params)
     kin = inst.kin
     nb, n_x = model.n_bodies, layout.n_x
     n_z = n_x - 6 * nb
+    if impulse:
+        dt = 1.0
 
-    bias = passive_forces(model, state.bodies, kin).reshape(-1)
+    bias = jnp.zeros(6 * nb) if impulse else passive_forces(model, state.bodies, kin).reshape(-1)
     B = jnp.zeros((6 * nb, n_z))
     if model.n_joints:
         B = B.at[:, : 6 * model.n_joints].set(joint_wrench_map(model, kin))
+    geom = None
+    if model.n_contacts:
+        geom = contact_geometry(model, kin)
+        c0 = layout.contact_offset - 6 * nb
+        B = B.at[:, c0: c0 + 3 * model.n_contacts].set(contact_wrench_map(model, geom))
 
-    # Rows: joint kinematics (always on), then each equation slot.
-    Aj, bj, err = joint_rows(model, kin, dt)
+    # Rows: joint kinematics (always on), contacts (rows set by their modes), equation slots.
+    Aj, bj, err = joint_rows(model, kin, dt, correct_position=not impulse)
     A_parts = [jnp.concatenate([Aj, jnp.zeros((Aj.shape[0], n_z))], 1)]
     b_parts, act_parts = [bj], [jnp.ones(Aj.shape[0], bool)]
+    if geom is not None:
+        Ac, bc = contact_rows(model, layout, geom, state.contact_mode, state.contact_dir, dt, vn_target)
+        A_parts.append(Ac)
+        b_parts.append(bc)
+        act_parts.append(jnp.ones(bc.shape[0], bool))
     for i, slot in enumerate(equations.slots):
         J, rhs = slot.build(inst, state.slot_data[i])
         A_parts.append(J)
         b_parts.append(rhs)
-        act_parts.append(jnp.broadcast_to(state.slot_active[i], rhs.shape))
+        act_parts.append(jnp.broadcast_to(state.slot_active[i] & (not impulse), rhs.shape))
 
-    # Passive actuation components are pinned to the spring-damper law.
+    # Passive actuation components are pinned to the spring-damper law (to zero in impacts).
     free = np.array(model.free_components, dtype=int)
     pinned = jnp.zeros(n_z, bool)
     pinned_value = jnp.zeros(n_z)
     if len(free):
-        pinned = pinned.at[free].set(~state.actuated)
-        pinned_value = pinned_value.at[free].set(jnp.where(state.actuated, 0.0, _passive_law(model, inst)))
+        if impulse:
+            pinned = pinned.at[free].set(True)
+        else:
+            pinned = pinned.at[free].set(~state.actuated)
+            pinned_value = pinned_value.at[free].set(jnp.where(state.actuated, 0.0, _passive_law(model, inst)))
 
-    if equations.costs:
+    if equations.costs and not impulse:
         Ls, ts, ws = [], [], []
         for i, c in enumerate(equations.costs):
             L, t = c.build(inst)
@@ -102,5 +126,5 @@ def assemble(model: Model, equations: Equations, state: State, params=None, inst
         inst=inst, bias=bias, wrench_map=B,
         A=jnp.concatenate(A_parts), b=jnp.concatenate(b_parts), active=jnp.concatenate(act_parts),
         pinned=pinned, pinned_value=pinned_value, L=L, t=t, w=w,
-        joint_error=err, n_joint_rows=Aj.shape[0],
+        joint_error=err, geom=geom, n_joint_rows=Aj.shape[0],
     )

@@ -174,15 +174,14 @@ class EquationSystem:
 
     **Arguments:**
     - `model`: the model the equations talk about (names are checked against it).
-    - `n_contacts`: contact slots the layout reserves (filled in by the contact stage).
     - `force_regularization`: relative weight of the `1/2 eps |forces|^2` term that picks
       the smallest internal forces where the equations and Q leave them open (relative to
       each unknown's curvature in Q).
     """
 
-    def __init__(self, model: Model, *, n_contacts: int = 0, force_regularization: float = 1e-12):
+    def __init__(self, model: Model, *, force_regularization: float = 1e-12):
         self.model = model
-        self.n_contacts = n_contacts
+        self.n_contacts = model.n_contacts
         self.force_regularization = force_regularization
         self._unknowns: list[tuple[str, int]] = []
         self._slots: list[Equation] = []
@@ -244,6 +243,6 @@ class EquationSystem:
         return Equations(layout, tuple(self._slots), tuple(self._costs), self.force_regularization)
 
 
-def empty_equations(model: Model, n_contacts: int = 0) -> Equations:
+def empty_equations(model: Model) -> Equations:
     """A table with no user equations: the model moves as physics alone says."""
-    return EquationSystem(model, n_contacts=n_contacts).build()
+    return EquationSystem(model).build()

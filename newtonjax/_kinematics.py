@@ -78,7 +78,7 @@ def point_velocity(kin: Kinematics, body, arm):
     return kin.vel[body] + jnp.cross(kin.omega[body], arm)
 
 
-def joint_rows(model: Model, kin: Kinematics, dt=None):
+def joint_rows(model: Model, kin: Kinematics, dt=None, correct_position: bool = True):
     """Joint rows `A acc = b` and position errors.
 
     With `dt=None` the rows are the second derivative of the constraints with Baumgarte
@@ -89,6 +89,9 @@ def joint_rows(model: Model, kin: Kinematics, dt=None):
     lengthens each step's velocity by (1 + |w dt|^2), which pumps energy into fast-turning
     links (a 5-link chain blows up within 10 s at 1 ms); the velocity-level row keeps
     energy bounded instead (see tests/test_dynamics.py for the measured figures).
+
+    `correct_position=False` leaves out the position term (impulses keep joints together
+    in velocity only).
 
     **Returns:** `(A, b, err)` with `A` of shape (n_joint_rows, 6 n_bodies) over the body
     accelerations (a_i, alpha_i interleaved per body), and `err` the position-level
@@ -102,7 +105,7 @@ def joint_rows(model: Model, kin: Kinematics, dt=None):
     def row_rhs(bias, Cd, C):
         if dt is None:
             return -bias - (2.0 / tb) * Cd - C / tb**2
-        return -(Cd + C / dt) / dt
+        return -(Cd + (C / dt if correct_position else 0.0)) / dt
 
     w = kin.omega
     eye = jnp.broadcast_to(jnp.eye(3), (len(point), 3, 3))

@@ -8,6 +8,7 @@ import numpy as np
 
 from ._custom_types import Array, Float
 from ._spec import JOINT_DOF, ModelSpec, ShapeSpec
+from ._terrain import Terrain, build_terrain, contact_features
 
 # Which of a joint's six wrench components (force basis 0-2, torque basis 3-5) are free,
 # i.e. actuation; the rest are constraint components, one per kinematic row.
@@ -114,6 +115,7 @@ class Model(eqx.Module):
     spring_names: tuple[str, ...] = eqx.field(static=True)
     spring_bodies: tuple[tuple[int, int], ...] = eqx.field(static=True)
     shapes: tuple[ShapeSpec | None, ...] = eqx.field(static=True)
+    contact_body: tuple[int, ...] = eqx.field(static=True)  # body of each contact slot
 
     mass: Float[Array, " n_bodies"]
     inertia: Float[Array, "n_bodies 3 3"]
@@ -137,6 +139,11 @@ class Model(eqx.Module):
     init_quat: Float[Array, "n_bodies 4"]
     init_vel: Float[Array, "n_bodies 3"]
     init_omega: Float[Array, "n_bodies 3"]
+    contact_local: Float[Array, "n_contacts 3"]  # feature centre, body coordinates
+    contact_radius: Float[Array, " n_contacts"]
+    contact_friction: Float[Array, " n_contacts"]  # NaN: the surface's
+    contact_restitution: Float[Array, " n_contacts"]
+    terrain: Terrain
 
     @property
     def n_bodies(self) -> int:
@@ -145,6 +152,10 @@ class Model(eqx.Module):
     @property
     def n_joints(self) -> int:
         return len(self.joint_names)
+
+    @property
+    def n_contacts(self) -> int:
+        return len(self.contact_body)
 
     @property
     def n_dof(self) -> int:
@@ -169,6 +180,12 @@ class Model(eqx.Module):
     @property
     def n_joint_rows(self) -> int:
         return 6 * self.n_joints - self.n_dof
+
+    @property
+    def unjointed(self) -> tuple[bool, ...]:
+        """Per body: True if it takes part in no joint (a free body)."""
+        used = set(self.joint_parent) | set(self.joint_child)
+        return tuple(i not in used for i in range(self.n_bodies))
 
     @property
     def total_mass(self):
@@ -223,6 +240,7 @@ def build_model(spec: ModelSpec) -> Model:
     nj = len(spec.joints)
     arr = lambda a, shape: jnp.asarray(np.array(a, float).reshape(shape))  # noqa: E731
     springs = spec.springs
+    feats = contact_features(spec)
     return Model(
         name=spec.name,
         body_names=names,
@@ -256,4 +274,10 @@ def build_model(spec: ModelSpec) -> Model:
         init_quat=arr(quat0, (-1, 4)),
         init_vel=arr([b.velocity for b in spec.bodies], (-1, 3)),
         init_omega=arr([b.angular_velocity for b in spec.bodies], (-1, 3)),
+        contact_body=tuple(int(b) for b in feats.body),
+        contact_local=arr(feats.local, (-1, 3)),
+        contact_radius=arr(feats.radius, (-1,)),
+        contact_friction=arr(feats.friction, (-1,)),
+        contact_restitution=arr(feats.restitution, (-1,)),
+        terrain=build_terrain(spec.terrain),
     )

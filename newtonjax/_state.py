@@ -21,6 +21,7 @@ class State(eqx.Module):
       it is left to the equations (True) or follows the passive spring-damper law (False).
     - `slot_active`, `slot_data`: which named equations are on, and their data.
     - `cost_weight`: the weight of each cost term of Q (0 switches a term off).
+    - `contact_mode`, `contact_dir`: each contact slot's mode and sliding direction.
     """
 
     t: Float[Array, ""]
@@ -30,6 +31,8 @@ class State(eqx.Module):
     slot_data: tuple
     cost_weight: Float[Array, " n_costs"]
     n_steps: Int[Array, ""]
+    contact_mode: Int[Array, " n_contacts"]  # OFF 0, STICK 1, SLIDE 2 (see `_contact`)
+    contact_dir: Float[Array, "n_contacts 3"]  # sliding direction of SLIDE contacts
 
 
 def init_state(model: Model, equations: Equations | None = None, *, active: Iterable[str] = (),
@@ -59,13 +62,15 @@ def init_state(model: Model, equations: Equations | None = None, *, active: Iter
     act = np.array([j in act_joints for j in model.free_component_joint], dtype=bool)
     layout = eqs.layout
     return State(
-        t=jnp.asarray(0.0),
+        t=jnp.zeros(()),  # strongly typed, so t + dt keeps its type (no retrace)
         bodies=BodyState(model.init_pos, model.init_quat, model.init_vel, model.init_omega),
         actuated=jnp.asarray(act),
         slot_active=jnp.asarray(np.array([s.name in active for s in eqs.slots], dtype=bool)),
         slot_data=tuple(s.init_data(model, layout) for s in eqs.slots),
         cost_weight=jnp.asarray(np.array([c.weight for c in eqs.costs], float)),
-        n_steps=jnp.asarray(0),
+        n_steps=jnp.zeros((), jnp.int32),
+        contact_mode=jnp.zeros(model.n_contacts, jnp.int32),
+        contact_dir=jnp.zeros((model.n_contacts, 3)),
     )
 
 

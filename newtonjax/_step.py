@@ -10,11 +10,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._assembly import assemble, make_instant
-from ._custom_types import Array, Float
+from ._custom_types import Array, Bool, Float, Int
 from ._equations import Equations, empty_equations
 from ._kinematics import BodyState, joint_rows
-from ._math import quat_derivative, quat_integrate, quat_normalize
+from ._math import quat_derivative, quat_normalize
 from ._model import Model
+from ._events import contact_step
+from ._integrate import advance
 from ._solve import Solution, solve
 from ._state import State
 
@@ -28,6 +30,12 @@ class StepInfo(eqx.Module):
     residual: Float[Array, ""]  # KKT residual: max |A x - b| over the active rows
     joint_wrench: Float[Array, "n_joints 6"]  # wrench components applied by parent on child
     user: Float[Array, " n_user"]  # values of the user unknowns
+    contact_force: Float[Array, "n_contacts 3"]  # terrain on body, world axes (end of step)
+    contact_mode: Int[Array, " n_contacts"]  # after the step: 0 off, 1 stick, 2 slide
+    touchdown: Bool[Array, " n_contacts"]  # an impact resolved in this step
+    touchdown_time: Float[Array, " n_contacts"]
+    release: Bool[Array, " n_contacts"]  # a contact that went off in this step
+    settled: Bool[Array, ""]  # the active-set passes settled
 
 
 def accelerations(model: Model, equations: Equations, state: State, params=None, dt=None):
@@ -45,11 +53,7 @@ def _with_bodies(state: State, bodies: BodyState) -> State:
 
 def _euler(model, equations, state, params, dt):
     sol, system = accelerations(model, equations, state, params, dt)
-    b = state.bodies
-    vel = b.vel + dt * sol.acc[:, :3]
-    omega = b.omega + dt * sol.acc[:, 3:]
-    bodies = BodyState(b.pos + dt * vel, quat_integrate(b.quat, omega, dt), vel, omega)
-    return bodies, sol, system
+    return advance(model, state.bodies, sol.acc, dt), sol, system
 
 
 def _rk4(model, equations, state, params, dt):
@@ -87,15 +91,30 @@ def step(model: Model, state: State, dt, *, equations: Equations | None = None, 
     equations = equations if equations is not None else empty_equations(model)
     if integrator not in INTEGRATORS:
         raise ValueError(f"integrator must be one of {INTEGRATORS}, not {integrator!r}")
-    advance = _euler if integrator == "euler" else _rk4
-    bodies, sol, system = advance(model, equations, state, params, jnp.asarray(dt, float))
-    new = eqx.tree_at(lambda s: (s.bodies, s.t, s.n_steps), state, (bodies, state.t + dt, state.n_steps + 1))
+    dt = jnp.asarray(dt, float)
     lay = equations.layout
+    k = model.n_contacts
+    if k:
+        if integrator != "euler":
+            raise ValueError(f"model '{model.name}' has contact: it needs the 'euler' integrator "
+                             "(contacts are velocity-level hinges), not {integrator!r}")
+        bodies, mode, sdir, sol, system, ev = contact_step(model, equations, state, params, dt)
+        state = eqx.tree_at(lambda s: (s.contact_mode, s.contact_dir), state, (mode, sdir))
+    else:
+        advance = _euler if integrator == "euler" else _rk4
+        bodies, sol, system = advance(model, equations, state, params, dt)
+        mode = state.contact_mode
+        ev = dict(touchdown=jnp.zeros(0, bool), touchdown_time=jnp.zeros(0), release=jnp.zeros(0, bool),
+                  settled=jnp.asarray(True))
+    new = eqx.tree_at(lambda s: (s.bodies, s.t, s.n_steps), state, (bodies, state.t + dt, state.n_steps + 1))
     info = StepInfo(
         constraint_error=jnp.max(jnp.abs(system.joint_error), initial=0.0),
         residual=sol.residual,
         joint_wrench=sol.x[lay.joint_offset: lay.contact_offset].reshape(model.n_joints, 6),
         user=sol.x[lay.user_offset:],
+        contact_force=sol.x[lay.contact_offset: lay.user_offset].reshape(k, 3),
+        contact_mode=mode,
+        **ev,
     )
     return new, info
 
@@ -138,18 +157,31 @@ class Trajectory(eqx.Module):
     residual: Float[Array, " T"]
     joint_q: Float[Array, "T n_joints 3"]
     joint_wrench: Float[Array, "T n_joints 6"]
+    contact_force: Float[Array, "T n_contacts 3"]
+    contact_mode: Int[Array, "T n_contacts"]
+    touchdown: Bool[Array, "T n_contacts"]
+    touchdown_time: Float[Array, "T n_contacts"]
+    release: Bool[Array, "T n_contacts"]
+    settled: Bool[Array, " T"]
 
 
 def _record(model, equations, state, info: StepInfo | None):
     inst = make_instant(model, equations, state)
     err = jnp.max(jnp.abs(joint_rows(model, inst.kin)[2]), initial=0.0)
-    nj = model.n_joints
-    return dict(
+    nj, k = model.n_joints, model.n_contacts
+    rec = dict(
         t=state.t, pos=state.bodies.pos, quat=state.bodies.quat, vel=state.bodies.vel,
         omega=state.bodies.omega, energy=energy(model, state, inst), constraint_error=err,
-        residual=jnp.asarray(0.0) if info is None else info.residual,
-        joint_q=inst.joint_q, joint_wrench=jnp.zeros((nj, 6)) if info is None else info.joint_wrench,
     )
+    if info is None:
+        return rec | dict(
+            residual=jnp.asarray(0.0), joint_q=inst.joint_q, joint_wrench=jnp.zeros((nj, 6)),
+            contact_force=jnp.zeros((k, 3)), contact_mode=state.contact_mode, touchdown=jnp.zeros(k, bool),
+            touchdown_time=jnp.zeros(k), release=jnp.zeros(k, bool), settled=jnp.asarray(True))
+    return rec | dict(
+        residual=info.residual, joint_q=inst.joint_q, joint_wrench=info.joint_wrench,
+        contact_force=info.contact_force, contact_mode=info.contact_mode, touchdown=info.touchdown,
+        touchdown_time=info.touchdown_time, release=info.release, settled=info.settled)
 
 
 @eqx.filter_jit

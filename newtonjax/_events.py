@@ -1,0 +1,159 @@
+"""A semi-implicit Euler step with contact: active-set passes, touch-down isolation, impact.
+
+The step (DESIGN.md section 5):
+1. solve with the contacts' modes, re-solving a fixed number of passes while the modes
+   change (tensile contacts release, stick <-> slide);
+2. if a contact that is off would cross the terrain during the step, isolate the crossing
+   time inside the step (bisection on the sub-step, then Newton steps, so the time is a
+   differentiable function of the state and parameters), advance to it,
+3. resolve the impact with impulse-momentum equations (the same rows, with velocity jumps
+   and impulses: `assemble(..., impulse=True)`), restitution per contact, simultaneous
+   touch-downs together, friction inside the cone,
+4. and finish the step from there.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._assembly import assemble
+from ._contact import OFF, SPEED_TOL, STICK, TOUCH_TOL, contact_geometry, point_velocity_after, update_modes
+from ._integrate import advance
+from ._kinematics import BodyState, kinematics
+from ._solve import solve
+
+N_PASSES = 4
+N_BISECT = 14  # isolates a touch-down to dt / 2^14 before the Newton steps
+N_NEWTON = 2
+# A contact that leaves an impact faster than this bounces (mode OFF), else it sticks.
+BOUNCE_SPEED = 1e-3
+
+
+def _contact_forces(model, layout, x):
+    c0 = layout.contact_offset
+    return x[c0: c0 + 3 * model.n_contacts].reshape(model.n_contacts, 3)
+
+
+def solve_contacts(model, equations, state, params, dt, *, impulse=False, vn_target=None):
+    """Solve with active-set passes over the contact modes.
+
+    **Returns:** `(sol, system, mode, sdir, settled)`: the solution with the modes it was
+    solved under, those modes, the next guess of the sliding directions, and whether the
+    last pass changed nothing.
+    """
+    layout = equations.layout
+
+    def run(mode, sdir):
+        st = eqx.tree_at(lambda s: (s.contact_mode, s.contact_dir), state, (mode, sdir))
+        system = assemble(model, equations, st, params, dt=dt, impulse=impulse, vn_target=vn_target)
+        sol = solve(model, equations, system)
+        h = 1.0 if impulse else dt
+        v_after = point_velocity_after(system.geom, sol.acc, h, model)
+        new_mode, new_sdir = update_modes(system.geom, mode, sdir, _contact_forces(model, layout, sol.x), v_after)
+        return sol, system, new_mode, new_sdir
+
+    sol, system, nxt, nsdir = run(state.contact_mode, state.contact_dir)
+    mode = state.contact_mode
+
+    def one_pass(carry, _):
+        sol, mode, nxt, nsdir = carry
+        settled = jnp.all(nxt == mode)
+
+        def again(_):
+            s2, _, n2, d2 = run(nxt, nsdir)
+            return s2, nxt, n2, d2
+
+        return jax.lax.cond(settled, lambda _: carry, again, None), None
+
+    (sol, mode, nxt, nsdir), _ = jax.lax.scan(one_pass, (sol, mode, nxt, nsdir), None, length=N_PASSES - 1)
+    settled = jnp.all(nxt == mode)
+    # `system` is the first pass's: its geometry and joint errors do not depend on the modes.
+    return sol, system, jnp.where(settled, mode, nxt), nsdir, settled
+
+
+def _distances(model, bodies):
+    return contact_geometry(model, kinematics(model, bodies)).dist
+
+
+def _isolate(model, bodies, acc, dt, crossing):
+    """Per contact, the fraction s of the step at which its gap reaches zero (1 if none)."""
+    def gap(s):  # per-slot gaps, each at its own s
+        return jax.vmap(lambda sk, k: _distances(model, advance(model, bodies, acc, sk * dt))[k])(s, jnp.arange(model.n_contacts))
+
+    lo, hi = jnp.zeros(model.n_contacts), jnp.ones(model.n_contacts)
+
+    def bisect(carry, _):
+        lo, hi = carry
+        mid = 0.5 * (lo + hi)
+        below = gap(mid) <= 0.0
+        return (jnp.where(below, lo, mid), jnp.where(below, mid, hi)), None
+
+    (lo, hi), _ = jax.lax.scan(bisect, (lo, hi), None, length=N_BISECT)
+    s = hi
+    for _ in range(N_NEWTON):
+        g, dg = jax.jvp(gap, (s,), (jnp.ones_like(s),))
+        s = jnp.clip(s - g / jnp.where(jnp.abs(dg) > 1e-300, dg, 1.0), lo, hi)
+    return jnp.where(crossing, s, 1.0)
+
+
+def contact_step(model, equations, state, params, dt):
+    """One semi-implicit Euler step with contact. Returns (bodies, mode, sdir, sol, system, events)."""
+    sol, system, mode, sdir, settled = solve_contacts(model, equations, state, params, dt)
+    b0 = state.bodies
+    end = advance(model, b0, sol.acc, dt)
+    g0 = system.geom.dist
+    off = state.contact_mode == OFF
+    crossing = off & (g0 > 0.0) & (_distances(model, end) < 0.0)
+    # An off contact already touching and closing fast: an impact at the start of the step.
+    vn0 = jnp.sum(system.geom.vel * system.geom.normal, -1)
+    immediate = off & (g0 <= TOUCH_TOL) & (vn0 < -BOUNCE_SPEED)
+    any_event = jnp.any(crossing | immediate)
+
+    def no_event(_):
+        return end, mode, sdir, sol, jnp.zeros(model.n_contacts, bool), jnp.ones(model.n_contacts), settled
+
+    def event(_):
+        s = jnp.where(immediate, 0.0, _isolate(model, b0, sol.acc, dt, crossing))
+        s_star = jnp.min(jnp.where(crossing | immediate, s, 1.0))
+        mid = advance(model, b0, sol.acc, s_star * dt)
+        st_mid = eqx.tree_at(lambda st: (st.bodies, st.t), state, (mid, state.t + s_star * dt))
+        geom = contact_geometry(model, kinematics(model, mid))
+        vn = jnp.sum(geom.vel * geom.normal, -1)
+        hits = (crossing | immediate) & (geom.dist <= 1e-5) & (vn < 0.0)
+        hits = hits | (off & (geom.dist <= 1e-5) & (vn < -SPEED_TOL))
+        impact_mode = jnp.where(hits, STICK, state.contact_mode)
+        vn_target = jnp.where(hits, -geom.e * vn, 0.0)  # contacts already on stay on
+        st_imp = eqx.tree_at(lambda st: st.contact_mode, st_mid, impact_mode)
+        isol, _, imode, isdir, _ = solve_contacts(model, equations, st_imp, params, dt, impulse=True, vn_target=vn_target)
+        dv = isol.acc
+        after = BodyState(mid.pos, mid.quat, mid.vel + dv[:, :3], mid.omega + dv[:, 3:])
+        bounce = hits & (geom.e * jnp.abs(vn) > BOUNCE_SPEED)
+        post_mode = jnp.where(bounce, OFF, imode)
+        h = jnp.maximum((1.0 - s_star) * dt, 1e-6 * dt)
+        st_after = eqx.tree_at(lambda st: (st.bodies, st.t, st.contact_mode, st.contact_dir),
+                               st_mid, (after, st_mid.t, post_mode, isdir))
+        rsol, _, rmode, rsdir, rsettled = solve_contacts(model, equations, st_after, params, h)
+        final = advance(model, after, rsol.acc, h)
+        return final, rmode, rsdir, rsol, hits, jnp.where(hits, s_star, 1.0), rsettled
+
+    bodies, mode, sdir, sol, touchdown, frac, settled = jax.lax.cond(any_event, event, no_event, None)
+    released = (state.contact_mode != OFF) & (mode == OFF)
+    events = dict(touchdown=touchdown, touchdown_time=state.t + frac * dt, release=released, settled=settled)
+    return bodies, mode, sdir, sol, system, events
+
+
+def event_log(model, traj) -> list[dict]:
+    """The events of a recorded rollout: (time, kind, body, contact slot), in time order."""
+    out = []
+    td = np.asarray(traj.touchdown)
+    rel = np.asarray(traj.release)
+    tt = np.asarray(traj.touchdown_time)
+    t = np.asarray(traj.t)
+    for step, k in zip(*np.nonzero(td)):
+        out.append({"time": float(tt[step, k]), "kind": "touchdown", "body": model.body_names[model.contact_body[k]], "slot": int(k)})
+    for step, k in zip(*np.nonzero(rel)):
+        out.append({"time": float(t[step]), "kind": "release", "body": model.body_names[model.contact_body[k]], "slot": int(k)})
+    return sorted(out, key=lambda e: e["time"])
