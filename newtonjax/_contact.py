@@ -127,16 +127,22 @@ def point_velocity_after(geom: ContactGeom, acc, dt, model):
     return geom.vel + dt * (acc[b, :3] + jnp.cross(acc[b, 3:], geom.arm))
 
 
+def _norm(v):
+    # |v| with a finite gradient at v = 0 (the plain norm's is NaN there, even when unused).
+    sq = jnp.sum(v * v, -1)
+    return jnp.where(sq > 0, jnp.sqrt(jnp.where(sq > 0, sq, 1.0)), 0.0)
+
+
 def update_modes(geom: ContactGeom, mode, sdir, force, v_after):
     """One active-set pass: release tensile contacts, stick <-> slide by the friction cone
     and the sliding velocity, and catch resting touch-downs. Returns (mode, sdir)."""
     n = geom.normal
     fn = jnp.sum(force * n, -1)
     ft = force - fn[:, None] * n
-    ft_norm = jnp.linalg.norm(ft, axis=-1)
+    ft_norm = _norm(ft)
     vn = jnp.sum(v_after * n, -1)
     vt = v_after - vn[:, None] * n
-    vt_norm = jnp.linalg.norm(vt, axis=-1)
+    vt_norm = _norm(vt)
     active = mode != OFF
     tensile = active & (fn < -FORCE_TOL)
     breaks = (mode == STICK) & ~tensile & (ft_norm > geom.mu * fn + FORCE_TOL)

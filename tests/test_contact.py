@@ -1,0 +1,127 @@
+"""Contact, impact and events against analytic answers (issue 3)."""
+
+import dataclasses
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import newtonjax as nj
+from newtonjax._contact import SLIDE, STICK
+from newtonjax._events import event_log
+
+G = 9.81
+
+
+def _ball(h=1.0, e=0.5, radius=0.1):
+    spec = nj.load_model_spec(nj.example_path("bouncing_ball"))
+    body = dataclasses.replace(spec.bodies[0], position=np.array([0.0, 0.0, h + radius]), restitution=e)
+    return dataclasses.replace(spec, bodies=(body,))
+
+
+def test_ball_bounce_times_and_apex_heights():
+    h, e = 1.0, 0.5
+    model = nj.build_model(_ball(h, e))
+    final, tr = nj.rollout(model, nj.init_state(model), 1500, 1e-3)
+    ev = [x for x in event_log(model, tr) if x["kind"] == "touchdown"]
+    t1 = np.sqrt(2 * h / G)
+    want = [t1 * (1 + 2 * sum(e**j for j in range(1, k))) for k in range(1, 4)]
+    got = [x["time"] for x in ev[:3]]
+    print("bounce times", got, "analytic", want)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-9)
+    # Apex heights: the upward speed right after bounce k is e^k sqrt(2 g h), and the flight
+    # in between is exact, so the apex is e^(2k) h.
+    vz = np.asarray(tr.vel[:, 0, 2])
+    z = np.asarray(tr.pos[:, 0, 2]) - 0.1
+    t = np.asarray(tr.t)
+    for k, tb in enumerate(want[:2], start=1):
+        i = np.searchsorted(t, tb) + 1  # first record after the bounce
+        apex = z[i] + vz[i] ** 2 / (2 * G)
+        assert abs(apex - e ** (2 * k) * h) < 1e-9, (k, apex)
+    assert np.all(np.asarray(tr.settled))
+
+
+def test_ball_comes_to_rest_with_normal_force_mg():
+    model = nj.build_model(_ball(0.3, 0.3))
+    final, tr = nj.rollout(model, nj.init_state(model), 3000, 1e-3)
+    assert int(final.contact_mode[0]) == STICK
+    np.testing.assert_allclose(np.asarray(tr.contact_force[-1, 0]), [0, 0, 1.0 * G], atol=1e-8)
+    assert abs(float(final.bodies.pos[0, 2]) - 0.1) < 1e-5
+    # Contacts only push.
+    assert np.asarray(tr.contact_force[..., 2]).min() >= -1e-9
+
+
+def test_resting_box_10s_no_drift_and_carries_its_weight():
+    model = nj.load_model("resting_box")
+    final, tr = nj.rollout(model, nj.init_state(model), 10_000, 1e-3)
+    pos = np.asarray(tr.pos[:, 0])
+    print(f"resting box, 10 s: max |dx| {np.abs(pos - pos[0]).max():.2e} m")
+    assert np.abs(pos - pos[0]).max() < 1e-5
+    assert np.abs(np.asarray(tr.vel[-1000:])).max() < 1e-6  # no jitter once settled
+    total = np.asarray(tr.contact_force[-1]).sum(0)
+    np.testing.assert_allclose(total, [0, 0, float(model.mass[0]) * G], atol=1e-7)
+    assert np.asarray(tr.contact_force[..., 2]).min() >= -1e-9
+    assert np.all(np.asarray(tr.settled)[10:])
+
+
+@pytest.mark.parametrize("mu", [0.5, 0.2])
+def test_box_on_incline_sticks_or_slides(mu):
+    spec = nj.load_model_spec(nj.example_path("incline"))
+    spec = dataclasses.replace(spec, terrain=(dataclasses.replace(spec.terrain[0], friction=mu),))
+    model = nj.build_model(spec)
+    final, tr = nj.rollout(model, nj.init_state(model), 1000, 1e-3)
+    th = np.radians(20)
+    down = np.array([np.cos(th), 0, -np.sin(th)])  # down the slope (normal (sin, 0, cos))
+    s = (np.asarray(tr.pos[:, 0]) - np.asarray(tr.pos[0, 0])) @ down
+    t = np.asarray(tr.t)
+    if mu > np.tan(th):
+        # It stays put, held by friction inside the cone: the corners together carry
+        # m g cos(th) along the normal and m g sin(th) up the slope.
+        assert np.abs(s).max() < 1e-5
+        f = np.asarray(tr.contact_force[-1]).sum(0)
+        normal = np.array([np.sin(th), 0, np.cos(th)])
+        np.testing.assert_allclose([f @ normal, -(f @ down)], [G * np.cos(th), G * np.sin(th)], atol=1e-7)
+        fk = np.asarray(tr.contact_force[-1])
+        fn = fk @ normal
+        ft = np.linalg.norm(fk - fn[:, None] * normal, axis=-1)
+        assert np.all(ft <= mu * fn + 1e-7) and np.all(fn >= -1e-9)
+    else:
+        a = G * (np.sin(th) - mu * np.cos(th))
+        late = t > 0.1
+        fit = np.polyfit(t[late], s[late], 2)
+        print(f"incline mu={mu}: acceleration {2 * fit[0]:.6f}, analytic {a:.6f}")
+        assert abs(2 * fit[0] - a) < 1e-3 * a
+        assert np.any(np.asarray(tr.contact_mode[-1]) == SLIDE)
+
+
+def test_bouncing_ball_height_gradient_matches_analytic():
+    # After the first bounce: z(T) = e v1 (T - t1) - g/2 (T - t1)^2 with v1 = sqrt(2 g h),
+    # t1 = sqrt(2 h / g).  (z of the lowest point.)
+    T, dt = 0.6, 1e-3
+    base = nj.build_model(_ball(1.0, 0.5))
+    st0 = nj.init_state(base)
+
+    def height(h, e):
+        m = eqx.tree_at(lambda mm: mm.contact_restitution, base, jnp.array([e]))
+        st = eqx.tree_at(lambda s: s.bodies.pos, st0, st0.bodies.pos.at[0, 2].set(h + 0.1))
+        fin, _ = nj.rollout(m, st, int(round(T / dt)), dt)
+        return fin.bodies.pos[0, 2] - 0.1
+
+    h, e = 1.0, 0.5
+    v1, t1 = np.sqrt(2 * G * h), np.sqrt(2 * h / G)
+    # d/dh [e v1 (T - t1) - g/2 (T - t1)^2] = e v1' (T - t1) - e v1 t1' + g (T - t1) t1'
+    dv1, dt1 = np.sqrt(2 * G) / (2 * np.sqrt(h)), np.sqrt(2 / G) / (2 * np.sqrt(h))
+    dz_dh = e * dv1 * (T - t1) - e * v1 * dt1 + G * (T - t1) * dt1
+    dz_de = v1 * (T - t1)
+    z = height(h, e)
+    assert abs(float(z) - (e * v1 * (T - t1) - G / 2 * (T - t1) ** 2)) < 1e-9
+    gh, ge = jax.grad(height, argnums=(0, 1))(h, e)
+    eps = 1e-6
+    fd_h = (height(h + eps, e) - height(h - eps, e)) / (2 * eps)
+    fd_e = (height(h, e + eps) - height(h, e - eps)) / (2 * eps)
+    print(f"dz/dh AD {float(gh):.10f} analytic {dz_dh:.10f} FD {float(fd_h):.10f}; dz/de AD {float(ge):.10f} analytic {dz_de:.10f}")
+    assert abs(float(gh) - dz_dh) < 1e-6 * abs(dz_dh)
+    assert abs(float(ge) - dz_de) < 1e-6 * abs(dz_de)
+    assert abs(float(fd_h) - dz_dh) < 1e-5 * abs(dz_dh)
