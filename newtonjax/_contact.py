@@ -1,7 +1,7 @@
 """Contact as temporary hinges (DESIGN.md section 5): geometry, rows by mode, mode updates.
 
 Each contact slot is a feature fixed in a body (a point, or a sphere's centre and radius)
-against the terrain. Its three rows depend on its mode:
+against the terrain, or a pair of spheres on two bodies. Its three rows depend on its mode:
 
 - OFF:   f = 0.
 - STICK: the contact point's velocity after the step is zero along the tangents and, along
@@ -10,7 +10,8 @@ against the terrain. Its three rows depend on its mode:
 - SLIDE: the normal row of STICK, and Coulomb friction f_t = -mu f_n s (s the sliding
          direction) as two rows on the force itself.
 
-`f` is the force the terrain exerts on the body at the contact point, in world axes. A
+`f` is the force the terrain (or the second body) exerts on the body at the contact point,
+in world axes; the other side takes -f. A
 fixed number of active-set passes per step releases tensile contacts and switches
 stick <-> slide (`update_modes`); contacts never pull and never leave the friction cone.
 """
@@ -24,7 +25,7 @@ import numpy as np
 from ._custom_types import Array, Float
 from ._kinematics import Kinematics
 from ._math import skew
-from ._terrain import combine_surface, terrain_distance
+from ._terrain import body_pair_distance, combine_surface, terrain_distance
 
 OFF, STICK, SLIDE = 0, 1, 2
 MODE_NAMES = ("off", "stick", "slide")
@@ -37,15 +38,17 @@ TOUCH_TOL = 1e-6
 
 
 class ContactGeom(eqx.Module):
-    """Contact slots at one instant."""
+    """Contact slots at one instant. Slot k acts on body a[k] with force f and on body b[k]
+    (the world for terrain slots) with -f."""
 
-    point: Float[Array, "k 3"]  # the body's contact point (world)
-    arm: Float[Array, "k 3"]  # COM -> contact point
-    dist: Float[Array, " k"]  # signed gap to the terrain (negative: penetration)
-    normal: Float[Array, "k 3"]  # terrain's outward normal
+    point: Float[Array, "k 3"]  # contact point on body a (world)
+    arm: Float[Array, "k 3"]  # body a's COM -> its contact point
+    arm_b: Float[Array, "k 3"]  # body b's COM -> its contact point
+    dist: Float[Array, " k"]  # signed gap (negative: penetration)
+    normal: Float[Array, "k 3"]  # from b towards a
     t1: Float[Array, "k 3"]
     t2: Float[Array, "k 3"]
-    vel: Float[Array, "k 3"]  # velocity of the contact point
+    vel: Float[Array, "k 3"]  # velocity of a's contact point relative to b's
     mu: Float[Array, " k"]
     e: Float[Array, " k"]
 
@@ -58,26 +61,56 @@ def _tangents(n):
 
 
 def contact_geometry(model, kin: Kinematics) -> ContactGeom:
-    """Where every contact slot is relative to the terrain."""
-    b = np.array(model.contact_body, dtype=int)
-    centre = kin.pos[b] + jnp.einsum("kij,kj->ki", kin.rot[b], model.contact_local)
-    d_centre, n, mu_s, e_s, _ = terrain_distance(model.terrain, centre)
-    mu, e = combine_surface(model.contact_friction, model.contact_restitution, mu_s, e_s)
-    point = centre - model.contact_radius[:, None] * n
-    arm = point - kin.pos[b]
-    t1, t2 = _tangents(n)
-    vel = kin.vel[b] + jnp.cross(kin.omega[b], arm)
-    return ContactGeom(point, arm, d_centre - model.contact_radius, n, t1, t2, vel, mu, e)
+    """Where every contact slot is: features against the terrain, then sphere pairs."""
+    fb = np.array(model.contact_body, dtype=int)
+    centre = kin.pos[fb] + jnp.einsum("kij,kj->ki", kin.rot[fb], model.contact_local)
+    r = model.contact_radius
+    d_t, n_t, mu_s, e_s, _ = terrain_distance(model.terrain, centre)
+    mu_t, e_t = combine_surface(model.contact_friction, model.contact_restitution, mu_s, e_s)
+    dist, normal, mu, e = [d_t - r], [n_t], [mu_t], [e_t]
+    point_a, point_b = [centre - r[:, None] * n_t], [centre - r[:, None] * n_t]
+    if model.contact_pairs:
+        i = np.array([p[0] for p in model.contact_pairs], dtype=int)
+        j = np.array([p[1] for p in model.contact_pairs], dtype=int)
+        d_p, n_p = body_pair_distance(centre[i], r[i], centre[j], r[j])
+        dist.append(d_p)
+        normal.append(n_p)
+        point_a.append(centre[i] - r[i, None] * n_p)
+        point_b.append(centre[j] + r[j, None] * n_p)
+        # Between two bodies: the smaller friction, the smaller restitution (unset: 0).
+        own = lambda v: jnp.where(jnp.isnan(v), 0.0, v)  # noqa: E731
+        mu.append(jnp.minimum(own(model.contact_friction[i]), own(model.contact_friction[j])))
+        e.append(jnp.minimum(own(model.contact_restitution[i]), own(model.contact_restitution[j])))
+    cat = jnp.concatenate
+    dist, normal, mu, e, pa, pb = cat(dist), cat(normal), cat(mu), cat(e), cat(point_a), cat(point_b)
+    a, b = (np.array(x, dtype=int) for x in model.contact_bodies)
+    arm, arm_b = pa - kin.pos[a], pb - kin.pos[b]
+    vel = (kin.vel[a] + jnp.cross(kin.omega[a], arm)) - (kin.vel[b] + jnp.cross(kin.omega[b], arm_b))
+    t1, t2 = _tangents(normal)
+    return ContactGeom(pa, arm, arm_b, dist, normal, t1, t2, vel, mu, e)
 
 
 def contact_wrench_map(model, geom: ContactGeom):
     """(6 n_bodies, 3 K): body wrenches (force, moment about the COM) from contact forces."""
-    nb, k = model.n_bodies, len(model.contact_body)
-    b = np.array(model.contact_body, dtype=int)
-    block = jnp.concatenate([jnp.broadcast_to(jnp.eye(3), (k, 3, 3)), skew(geom.arm)], 1)  # (K, 6, 3)
-    B = jnp.zeros((nb, 6, k, 3))
-    B = B.at[b, :, np.arange(k), :].set(block)
-    return B.reshape(6 * nb, 3 * k)
+    nb, k = model.n_bodies, model.n_contacts
+    a, b = (np.array(x, dtype=int) for x in model.contact_bodies)
+    eye = jnp.broadcast_to(jnp.eye(3), (k, 3, 3))
+    B = jnp.zeros((nb + 1, 6, k, 3))
+    B = B.at[a, :, np.arange(k), :].add(jnp.concatenate([eye, skew(geom.arm)], 1))
+    B = B.at[b, :, np.arange(k), :].add(-jnp.concatenate([eye, skew(geom.arm_b)], 1))
+    return B[:nb].reshape(6 * nb, 3 * k)
+
+
+def _point_rows(model, layout, geom):
+    """(K, 3, n_x): the relative contact-point velocity change per unit dt, over acc."""
+    k, nb = model.n_contacts, model.n_bodies
+    a, b = (np.array(x, dtype=int) for x in model.contact_bodies)
+    eye = jnp.broadcast_to(jnp.eye(3), (k, 3, 3))
+    J = jnp.zeros((k, 3, nb + 1, 6))
+    J = J.at[np.arange(k), :, a, :].add(jnp.concatenate([eye, -skew(geom.arm)], -1))
+    J = J.at[np.arange(k), :, b, :].add(-jnp.concatenate([eye, -skew(geom.arm_b)], -1))
+    J = J[:, :, :nb].reshape(k, 3, 6 * nb)
+    return jnp.concatenate([J, jnp.zeros((k, 3, layout.n_x - 6 * nb))], -1)
 
 
 def contact_rows(model, layout, geom: ContactGeom, mode, sdir, dt, vn_target=None):
@@ -85,46 +118,41 @@ def contact_rows(model, layout, geom: ContactGeom, mode, sdir, dt, vn_target=Non
 
     `vn_target`: normal velocity wanted after the step (default: push penetration out).
     """
-    k = len(model.contact_body)
-    nb = model.n_bodies
-    b = np.array(model.contact_body, dtype=int)
+    k = model.n_contacts
     frame = jnp.stack([geom.normal, geom.t1, geom.t2], 1)  # (K, 3, 3) rows n, t1, t2
     if vn_target is None:
         vn_target = jnp.maximum(-geom.dist, 0.0) / jnp.maximum(PUSH_OUT_TIME, dt)
     v_want = jnp.stack([vn_target, jnp.zeros(k), jnp.zeros(k)], -1)  # in (n, t1, t2)
     v_now = jnp.einsum("kij,kj->ki", frame, geom.vel)
-    # Point velocity after the step: v + dt (a + alpha x arm) (no curvature term).
-    jp = jnp.concatenate([jnp.broadcast_to(jnp.eye(3), (k, 3, 3)), -skew(geom.arm)], -1)  # (K, 3, 6)
-    kin_rows = jnp.einsum("kij,kjl->kil", frame, jp)  # (K, 3, 6) over the body's acc columns
+    # Relative point velocity after the step: v + dt (a + alpha x arm) (no curvature term).
+    kin_rows = jnp.einsum("kij,kjx->kix", frame, _point_rows(model, layout, geom))
     kin_rhs = (v_want - v_now) / dt
 
-    # Force rows on the slot's own 3 force columns.
-    off_rows = jnp.broadcast_to(jnp.eye(3), (k, 3, 3))
+    # Force rows on the slot's own 3 force columns: f = 0 (off) or Coulomb (slide).
     s = sdir
     slide_t = jnp.stack([geom.t1 + geom.mu[:, None] * jnp.sum(geom.t1 * s, -1, keepdims=True) * geom.normal,
-                         geom.t2 + geom.mu[:, None] * jnp.sum(geom.t2 * s, -1, keepdims=True) * geom.normal], 1)  # (K, 2, 3)
-
+                         geom.t2 + geom.mu[:, None] * jnp.sum(geom.t2 * s, -1, keepdims=True) * geom.normal], 1)
     stick = (mode == STICK)[:, None, None]
     slide = (mode == SLIDE)[:, None, None]
     use_kin = jnp.concatenate([stick | slide, jnp.broadcast_to(stick, (k, 2, 1))], 1)  # (K, 3, 1)
-    force_rows = jnp.where(slide, jnp.concatenate([jnp.zeros((k, 1, 3)), slide_t], 1), off_rows)
-    force_rows = jnp.where(use_kin, 0.0, force_rows)
-    kin_rows = jnp.where(use_kin, kin_rows, 0.0)
-    rhs = jnp.where(use_kin[..., 0], kin_rhs, 0.0)
-
-    A = jnp.zeros((k, 3, layout.n_x))
+    force_rows = jnp.where(slide, jnp.concatenate([jnp.zeros((k, 1, 3)), slide_t], 1), jnp.eye(3))
+    F = jnp.zeros((k, 3, layout.n_x))
     rows = np.arange(k)
-    A = A.at[rows[:, None, None], np.arange(3)[None, :, None], (6 * b)[:, None, None] + np.arange(6)[None, None, :]].set(kin_rows)
     fcols = layout.contact_offset + 3 * rows[:, None, None] + np.arange(3)[None, None, :]
-    A = A.at[rows[:, None, None], np.arange(3)[None, :, None], fcols].set(force_rows)
-    del nb
+    F = F.at[rows[:, None, None], np.arange(3)[None, :, None], fcols].set(force_rows)
+    A = jnp.where(use_kin, kin_rows, F)
+    rhs = jnp.where(use_kin[..., 0], kin_rhs, 0.0)
     return A.reshape(3 * k, layout.n_x), rhs.reshape(3 * k)
 
 
 def point_velocity_after(geom: ContactGeom, acc, dt, model):
-    """Contact point velocities after a step of dt with body accelerations acc (n_bodies, 6)."""
-    b = np.array(model.contact_body, dtype=int)
-    return geom.vel + dt * (acc[b, :3] + jnp.cross(acc[b, 3:], geom.arm))
+    """Relative contact point velocities after a step of dt with body accelerations acc."""
+    nb = model.n_bodies
+    a, b = (np.array(x, dtype=int) for x in model.contact_bodies)
+    acc_w = jnp.concatenate([acc, jnp.zeros((1, 6))])
+    dv = (acc_w[a, :3] + jnp.cross(acc_w[a, 3:], geom.arm)) - (acc_w[b, :3] + jnp.cross(acc_w[b, 3:], geom.arm_b))
+    del nb
+    return geom.vel + dt * dv
 
 
 def _norm(v):

@@ -49,6 +49,10 @@ def dumps_model_spec(spec: ModelSpec) -> str:
     put("name", spec.name)
     put("gravity", spec.gravity)
     put("baumgarte_time", spec.baumgarte_time)
+    if spec.max_contacts is not None:
+        out.append(f"max_contacts = {int(spec.max_contacts)}")  # an integer, not a float
+    if spec.contact_exclude:
+        put("contact_exclude", [list(pair) for pair in spec.contact_exclude])
     for body in spec.bodies:
         out += ["", "[[bodies]]"]
         put("name", body.name)
@@ -60,6 +64,9 @@ def dumps_model_spec(spec: ModelSpec) -> str:
             put("shape", _shape_table(body.shape))
         if body.density is not None:
             put("density", body.density)
+        for key in ("contact", "contact_points", "restitution", "friction"):
+            if getattr(body, key) is not None:
+                put(key, getattr(body, key))
     for joint in spec.joints:
         out += ["", "[[joints]]"]
         for key in ("name", "kind", "parent", "child", "anchor"):
@@ -76,6 +83,16 @@ def dumps_model_spec(spec: ModelSpec) -> str:
         out += ["", "[[springs]]"]
         for field in dataclasses.fields(spring):
             put(field.name, getattr(spring, field.name))
+    # A staircase goes back as its boxes, each keeping the staircase's name as `group`.
+    for item in spec.terrain:
+        out += ["", "[[terrain]]"]
+        put("name", item.name)
+        put("kind", item.kind)
+        keys = ("normal", "offset") if item.kind == "plane" else ("center", "size")
+        for key in keys + ("friction", "restitution"):
+            put(key, getattr(item, key))
+        if item.group is not None:
+            put("group", item.group)
     return "\n".join(out) + "\n"
 
 

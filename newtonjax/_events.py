@@ -146,14 +146,15 @@ def contact_step(model, equations, state, params, dt):
 
 
 def event_log(model, traj) -> list[dict]:
-    """The events of a recorded rollout: (time, kind, body, contact slot), in time order."""
+    """The events of a recorded rollout, in time order: dicts with `time`, `kind`
+    ("touchdown" or "release"), `bodies` (the body and what it touches: another body or
+    "terrain") and the contact `slot`."""
+    a, b = model.contact_bodies
+    names = model.body_names + ("terrain",)
+    td, rel = np.asarray(traj.touchdown), np.asarray(traj.release)
+    tt, t = np.asarray(traj.touchdown_time), np.asarray(traj.t)
     out = []
-    td = np.asarray(traj.touchdown)
-    rel = np.asarray(traj.release)
-    tt = np.asarray(traj.touchdown_time)
-    t = np.asarray(traj.t)
-    for step, k in zip(*np.nonzero(td)):
-        out.append({"time": float(tt[step, k]), "kind": "touchdown", "body": model.body_names[model.contact_body[k]], "slot": int(k)})
-    for step, k in zip(*np.nonzero(rel)):
-        out.append({"time": float(t[step]), "kind": "release", "body": model.body_names[model.contact_body[k]], "slot": int(k)})
+    for kind, mask, times in (("touchdown", td, lambda i, k: tt[i, k]), ("release", rel, lambda i, k: t[i])):
+        for i, k in zip(*np.nonzero(mask)):
+            out.append({"time": float(times(i, k)), "kind": kind, "bodies": [names[a[k]], names[b[k]]], "slot": int(k)})
     return sorted(out, key=lambda e: e["time"])

@@ -17,10 +17,10 @@ import numpy as np
 
 from ._dump import dump_model_spec, dumps_model_spec
 from ._mass import load_mesh, mesh_mass_properties, shape_mass_properties
-from ._spec import (JOINT_DOF, JOINT_N_AXES, SHAPE_KINDS, BodySpec, JointSpec, ModelError,
-                    ModelSpec, ShapeSpec, SpringSpec)
-from ._validate import (SHAPE_FIELDS, check_shape, dof_count_message, entry_label, suggest,
-                        validate_spec, validate_with_lines)
+from ._spec import (JOINT_DOF, JOINT_N_AXES, SHAPE_KINDS, TERRAIN_KINDS, BodySpec, JointSpec,
+                    ModelError, ModelSpec, ShapeSpec, SpringSpec, TerrainSpec)
+from ._validate import (SHAPE_FIELDS, check_shape, check_terrain, dof_count_message,
+                        entry_label, suggest, validate_spec, validate_with_lines)
 
 __all__ = ["load_model_spec", "loads_model_spec", "dump_model_spec", "dumps_model_spec",
            "validate_spec", "DEFAULT_DENSITY"]
@@ -28,9 +28,18 @@ __all__ = ["load_model_spec", "loads_model_spec", "dump_model_spec", "dumps_mode
 DEFAULT_DENSITY = 1000.0  # kg/m^3, water: the density of a body that gives none
 _REQUIRED = object()
 
-_TOP_KEYS = ("name", "gravity", "baumgarte_time", "bodies", "joints", "springs")
+_TOP_KEYS = ("name", "gravity", "baumgarte_time", "max_contacts", "contact_exclude", "bodies",
+             "joints", "springs", "terrain")
 _BODY_KEYS = ("name", "mass", "inertia", "position", "orientation", "velocity",
-              "angular_velocity", "shape", "density")
+              "angular_velocity", "shape", "density", "contact", "contact_points",
+              "restitution", "friction")
+_SURFACE_KEYS = ("name", "kind", "friction", "restitution")
+_TERRAIN_KEYS = {
+    "plane": _SURFACE_KEYS + ("normal", "offset", "group"),
+    "box": _SURFACE_KEYS + ("center", "size", "group"),
+    "stairs": _SURFACE_KEYS + ("start", "rise", "run", "count", "width", "landing", "base",
+                               "center_y"),
+}
 _JOINT_KEYS = ("name", "kind", "parent", "child", "anchor", "axis", "axes", "actuated",
                "stiffness", "damping", "rest")
 _SPRING_KEYS = ("name", "body_a", "point_a", "body_b", "point_b", "stiffness", "damping",
@@ -125,6 +134,13 @@ class _Table:
     def boolean(self, key, default=_REQUIRED):
         return self._typed(key, default, bool, "true or false")
 
+    def integer(self, key, default=_REQUIRED):
+        def check(value, key):
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise self.error(f"expected an integer, got {_describe(value)}", key)
+            return value
+        return self.get(key, default, check)
+
     def vector(self, key, n, default=_REQUIRED):
         return self.get(key, default, lambda value, key: self._array(value, key, n))
 
@@ -135,6 +151,15 @@ class _Table:
                 raise self.error(f"expected {n_rows} arrays of 3 numbers, got "
                                  f"{_describe(value)}", key)
             return tuple(self._array(row, key, 3) for row in value)
+        return self.get(key, default, check)
+
+    def points(self, key, default=_REQUIRED):
+        """A (k, 3) array of points, k >= 1."""
+        def check(value, key):
+            if not isinstance(value, list) or not value:
+                raise self.error(f"expected an array of points [[x, y, z], ...], got "
+                                 f"{_describe(value)}", key)
+            return np.array([self._array(row, key, 3) for row in value]).reshape(-1, 3)
         return self.get(key, default, check)
 
     def subtable(self, key, prefix):
@@ -239,7 +264,9 @@ def _read_body(t: _Table, base_dir: pathlib.Path) -> BodySpec:
         orientation=_unit(t.vector("orientation", 4, np.array([1.0, 0.0, 0.0, 0.0]))),
         velocity=t.vector("velocity", 3, np.zeros(3)),
         angular_velocity=t.vector("angular_velocity", 3, np.zeros(3)),
-        shape=shape, density=density)
+        shape=shape, density=density, contact=t.string("contact", None),
+        contact_points=t.points("contact_points", None),
+        restitution=t.number("restitution", None), friction=t.number("friction", None))
 
 
 def _per_dof(t: _Table, key: str, kind: str) -> tuple[float, ...]:
@@ -292,6 +319,69 @@ def _read_spring(t: _Table) -> SpringSpec:
         rest_length=t.number("rest_length", 0.0))
 
 
+def _read_stairs(t: _Table, name: str) -> list[TerrainSpec]:
+    """A staircase as its boxes: step k is (k + 1) * rise high and `run` deep, rising along +x."""
+    count = t.integer("count")
+    if count < 1:
+        raise t.error(f"a staircase needs at least one step, got count = {count}", "count")
+    sizes = {}
+    for key in ("rise", "run", "width", "landing"):
+        sizes[key] = t.number(key, sizes["run"] if key == "landing" else _REQUIRED)
+        if sizes[key] <= 0:
+            raise t.error(f"must be a positive number, got {sizes[key]!r}", key)
+    start, base, center_y = t.number("start"), t.number("base", 0.0), t.number("center_y", 0.0)
+    surface = dict(friction=t.number("friction", 0.8), restitution=t.number("restitution", 0.0))
+    steps = []
+    for k in range(count):
+        depth = sizes["landing"] if k == count - 1 else sizes["run"]
+        height = (k + 1) * sizes["rise"]
+        x0 = start + k * sizes["run"]
+        steps.append(TerrainSpec(
+            name=f"{name}.step[{k}]", kind="box",
+            center=np.array([x0 + 0.5 * depth, center_y, base + 0.5 * height]),
+            size=np.array([depth, sizes["width"], height]), group=name, **surface))
+    return steps
+
+
+def _read_terrain(t: _Table, index: int) -> list[TerrainSpec]:
+    kind = t.string("kind")
+    if kind not in TERRAIN_KINDS:
+        raise t.error(f"unsupported terrain kind '{kind}'{suggest(kind, TERRAIN_KINDS)} "
+                      f"(supported: {', '.join(TERRAIN_KINDS)})", "kind")
+    allowed = _TERRAIN_KEYS[kind]
+    for key in t.data:
+        if key not in allowed and any(key in keys for keys in _TERRAIN_KEYS.values()):
+            raise t.error(f"a {kind} entry takes no '{key}' (its keys: {', '.join(allowed)})",
+                          key)
+    t.check_keys(allowed, required=("kind",))
+    if kind == "stairs":
+        items = _read_stairs(t, t.string("name", f"stairs[{index}]"))
+    else:
+        fields = dict(name=t.string("name", f"terrain[{index}]"), kind=kind,
+                      friction=t.number("friction", 0.8),
+                      restitution=t.number("restitution", 0.0), group=t.string("group", None))
+        if kind == "plane":
+            normal = t.vector("normal", 3, np.array([0.0, 0.0, 1.0]))
+            fields.update(normal=_unit(normal), offset=t.number("offset", 0.0))
+        else:
+            fields.update(center=t.vector("center", 3), size=t.vector("size", 3))
+        items = [TerrainSpec(**fields)]
+    for item in items:
+        check_terrain(item, t.error)  # here, for the entry's own line and fields
+    return items
+
+
+def _read_exclude(top: _Table):
+    def check(value, key):
+        pairs = value if isinstance(value, list) else None
+        if pairs is None or not all(isinstance(p, list) and len(p) == 2 and
+                                    all(isinstance(n, str) for n in p) for p in pairs):
+            raise top.error(f"expected body-name pairs like [[\"a\", \"b\"]], got "
+                            f"{_describe(value)}", key)
+        return tuple((a, b) for a, b in pairs)
+    return top.get("contact_exclude", (), check)
+
+
 def loads_model_spec(text: str, source: str = "<string>") -> ModelSpec:
     """Read a model from TOML text.
 
@@ -315,14 +405,28 @@ def loads_model_spec(text: str, source: str = "<string>") -> ModelSpec:
     lines = _Lines(text)
     top = _Table(data, source, lines)
     top.check_keys(_TOP_KEYS, required=("bodies",))
+    terrain, terrain_entry = [], []
+    for index, t in enumerate(top.tables("terrain")):
+        items = _read_terrain(t, index)
+        terrain += items
+        terrain_entry += [index] * len(items)
     spec = ModelSpec(
         name=top.string("name", pathlib.Path(source).stem if is_file else "model"),
         bodies=tuple(_read_body(t, base_dir) for t in top.tables("bodies")),
         joints=tuple(_read_joint(t) for t in top.tables("joints")),
         springs=tuple(_read_spring(t) for t in top.tables("springs")),
         gravity=top.vector("gravity", 3, np.array([0.0, 0.0, -9.81])),
-        baumgarte_time=top.number("baumgarte_time", 0.01), source=source)
-    validate_with_lines(spec, lines)
+        baumgarte_time=top.number("baumgarte_time", 0.01), terrain=tuple(terrain),
+        contact_exclude=_read_exclude(top), max_contacts=top.integer("max_contacts", None),
+        source=source)
+
+    def find_line(table, index, field):
+        # A staircase is one entry in the file but several in the spec.
+        if table == "terrain" and index is not None:
+            index = terrain_entry[index]
+        return lines(table, index, field)
+
+    validate_with_lines(spec, find_line)
     return spec
 
 

@@ -8,7 +8,7 @@ import numpy as np
 
 from ._custom_types import Array, Float
 from ._spec import JOINT_DOF, ModelSpec, ShapeSpec
-from ._terrain import Terrain, build_terrain, contact_features
+from ._terrain import Terrain, build_terrain, contact_features, sphere_pairs
 
 # Which of a joint's six wrench components (force basis 0-2, torque basis 3-5) are free,
 # i.e. actuation; the rest are constraint components, one per kinematic row.
@@ -115,7 +115,8 @@ class Model(eqx.Module):
     spring_names: tuple[str, ...] = eqx.field(static=True)
     spring_bodies: tuple[tuple[int, int], ...] = eqx.field(static=True)
     shapes: tuple[ShapeSpec | None, ...] = eqx.field(static=True)
-    contact_body: tuple[int, ...] = eqx.field(static=True)  # body of each contact slot
+    contact_body: tuple[int, ...] = eqx.field(static=True)  # body of each feature (terrain slot)
+    contact_pairs: tuple[tuple[int, int], ...] = eqx.field(static=True)  # sphere features that may touch
 
     mass: Float[Array, " n_bodies"]
     inertia: Float[Array, "n_bodies 3 3"]
@@ -155,7 +156,16 @@ class Model(eqx.Module):
 
     @property
     def n_contacts(self) -> int:
-        return len(self.contact_body)
+        """Contact slots: one per feature against the terrain, then one per sphere pair."""
+        return len(self.contact_body) + len(self.contact_pairs)
+
+    @property
+    def contact_bodies(self) -> tuple[tuple[int, ...], tuple[int, ...]]:
+        """Per slot, the body the force acts on and the other side (n_bodies: the world)."""
+        fb = self.contact_body
+        a = fb + tuple(fb[i] for i, _ in self.contact_pairs)
+        b = (self.n_bodies,) * len(fb) + tuple(fb[j] for _, j in self.contact_pairs)
+        return a, b
 
     @property
     def n_dof(self) -> int:
@@ -275,6 +285,7 @@ def build_model(spec: ModelSpec) -> Model:
         init_vel=arr([b.velocity for b in spec.bodies], (-1, 3)),
         init_omega=arr([b.angular_velocity for b in spec.bodies], (-1, 3)),
         contact_body=tuple(int(b) for b in feats.body),
+        contact_pairs=tuple((int(i), int(j)) for i, j in sphere_pairs(spec, feats)),
         contact_local=arr(feats.local, (-1, 3)),
         contact_radius=arr(feats.radius, (-1,)),
         contact_friction=arr(feats.friction, (-1,)),

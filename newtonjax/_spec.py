@@ -14,6 +14,10 @@ import numpy as np
 
 JOINT_KINDS = ("spherical", "revolute", "universal", "prismatic", "fixed")
 SHAPE_KINDS = ("box", "sphere", "capsule", "cylinder", "mesh")
+# What a [[terrain]] entry may be; a staircase is expanded into boxes when it is read.
+TERRAIN_KINDS = ("plane", "box", "stairs")
+# Where a body's contact geometry can come from besides explicit points.
+CONTACT_KINDS = ("shape",)
 
 # Degrees of freedom of each joint kind (DESIGN.md section 2).
 JOINT_DOF = {"spherical": 3, "revolute": 1, "universal": 2, "prismatic": 1, "fixed": 0}
@@ -68,6 +72,14 @@ class BodySpec:
     angular_velocity: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))
     shape: ShapeSpec | None = None
     density: float | None = None
+    # Contact geometry: "shape" takes it from the shape (sphere, capsule ends, box corners,
+    # ...), `contact_points` adds explicit (k, 3) points in body coordinates about the COM.
+    contact: str | None = None
+    contact_points: np.ndarray | None = None
+    # None: take the surface's. Given: restitution replaces the surface's, friction is the
+    # smaller of the body's and the surface's.
+    restitution: float | None = None
+    friction: float | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -112,6 +124,27 @@ class SpringSpec:
 
 
 @dataclasses.dataclass(frozen=True)
+class TerrainSpec:
+    """One fixed terrain primitive (DESIGN.md section 5), in world coordinates.
+
+    `plane`: the half-space below `normal . x = offset` (`normal` a unit vector, so
+    `offset` is the plane's signed distance from the origin). `box`: an axis-aligned
+    solid box with `center` and full edge lengths `size`. `group` names the [[terrain]]
+    entry a primitive came from when one entry made several (the steps of a staircase).
+    """
+
+    name: str
+    kind: Literal["plane", "box"]
+    normal: np.ndarray | None = None
+    offset: float = 0.0
+    center: np.ndarray | None = None
+    size: np.ndarray | None = None
+    friction: float = 0.8
+    restitution: float = 0.0
+    group: str | None = None
+
+
+@dataclasses.dataclass(frozen=True)
 class ModelSpec:
     name: str
     bodies: tuple[BodySpec, ...]
@@ -120,4 +153,9 @@ class ModelSpec:
     gravity: np.ndarray = dataclasses.field(default_factory=lambda: np.array([0.0, 0.0, -9.81]))
     # Baumgarte time constant for joint drift (DESIGN.md section 2), seconds.
     baumgarte_time: float = 0.01
+    terrain: tuple[TerrainSpec, ...] = ()
+    # Body pairs without body-body contact; bodies joined by a joint never collide.
+    contact_exclude: tuple[tuple[str, str], ...] = ()
+    # Contact slots, fixed at build time; None: one per contact feature.
+    max_contacts: int | None = None
     source: str | None = None  # file the spec was read from, for error messages

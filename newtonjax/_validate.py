@@ -12,7 +12,9 @@ from typing import Callable
 
 import numpy as np
 
-from ._spec import JOINT_DOF, JOINT_KINDS, JOINT_N_AXES, SHAPE_KINDS, ModelError, ModelSpec
+from ._spec import (CONTACT_KINDS, JOINT_DOF, JOINT_KINDS, JOINT_N_AXES, SHAPE_KINDS,
+                    ModelError, ModelSpec)
+from ._terrain import contact_features
 
 # Locates a field's line in the source text: (table, index, field) -> line or None.
 LineFinder = Callable[[str | None, int | None, str | None], int | None]
@@ -95,6 +97,11 @@ def validate_with_lines(spec: ModelSpec, lines: LineFinder | None) -> None:
     _check_names(spec.springs, "springs", factory)
     for index, spring in enumerate(spec.springs):
         _check_spring(spring, body_names, factory("springs", index, spring.name))
+    _check_names(spec.terrain, "terrain", factory)
+    for index, item in enumerate(spec.terrain):
+        check_terrain(item, factory("terrain", index, item.name))
+    _check_contact_exclude(spec.contact_exclude, body_names, top)
+    _check_max_contacts(spec, top)
 
 
 def _check_names(items, table, factory) -> list[str]:
@@ -180,6 +187,7 @@ def check_body(body, error: ErrorFactory) -> None:
     _check_vector(body.position, 3, error, "position")
     _check_vector(body.velocity, 3, error, "velocity")
     _check_vector(body.angular_velocity, 3, error, "angular_velocity")
+    _check_body_contact(body, error)
     quat = _check_vector(body.orientation, 4, error, "orientation")
     norm = np.linalg.norm(quat)
     if norm == 0:
@@ -250,3 +258,110 @@ def _check_spring(spring, body_names, error: ErrorFactory) -> None:
     _check_positive(spring.stiffness, error, "stiffness", strict=False)
     _check_positive(spring.damping, error, "damping", strict=False)
     _check_positive(spring.rest_length, error, "rest_length", strict=False)
+
+
+def _check_surface(item, error: ErrorFactory) -> None:
+    """Friction (>= 0) and restitution (in [0, 1]) of a surface or a body; None: not given."""
+    if item.friction is not None:
+        _check_positive(item.friction, error, "friction", strict=False)
+    value = item.restitution
+    if value is not None:
+        number = isinstance(value, (int, float, np.floating)) and not isinstance(value, bool)
+        if not number or not 0.0 <= value <= 1.0:  # NaN fails this too
+            raise error(f"restitution must lie in [0, 1] (0: plastic, 1: elastic), got "
+                        f"{value!r}", "restitution")
+
+
+def _check_body_contact(body, error: ErrorFactory) -> None:
+    if body.contact is not None and body.contact not in CONTACT_KINDS:
+        raise error(f"unsupported contact '{body.contact}'{suggest(body.contact, CONTACT_KINDS)}"
+                    " (supported: \"shape\"; for explicit points use contact_points)",
+                    "contact")
+    if body.contact == "shape" and body.shape is None:
+        raise error('contact = "shape" takes the contact geometry from the shape, but the '
+                    "body has none; add a shape, or give contact_points instead", "contact")
+    if body.contact_points is not None:
+        points = np.asarray(body.contact_points, dtype=float) if _is_numeric(
+            body.contact_points) else None
+        if points is None or points.ndim != 2 or points.shape[1:] != (3,) or len(points) == 0:
+            got = "not numbers" if points is None else f"shape {points.shape}"
+            raise error(f"contact_points must be a (k, 3) array of body points, k >= 1, got "
+                        f"{got}", "contact_points")
+        if not np.all(np.isfinite(points)):
+            raise error("contact_points must be finite", "contact_points")
+    has_contact = body.contact is not None or body.contact_points is not None
+    for name in ("friction", "restitution"):
+        if getattr(body, name) is not None and not has_contact:
+            raise error(f"the body gives a {name} but has no contact geometry; add "
+                        'contact = "shape" or contact_points', name)
+    _check_surface(body, error)
+
+
+def _is_numeric(value) -> bool:
+    try:
+        np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        return False
+    return True
+
+
+def check_terrain(item, error: ErrorFactory) -> None:
+    """Check one `TerrainSpec`: kind, geometry (unit plane normal, positive box size), surface."""
+    if item.kind not in ("plane", "box"):
+        hint = (" (staircases are expanded into boxes when a file is read; give the boxes)"
+                if item.kind == "stairs" else suggest(item.kind, ("plane", "box")))
+        raise error(f"unsupported terrain kind '{item.kind}'{hint}", "kind")
+    if item.group is not None and not isinstance(item.group, str):
+        raise error(f"must be a string, got {item.group!r}", "group")
+    if item.kind == "plane":
+        normal = _check_vector(item.normal, 3, error, "normal")
+        norm = np.linalg.norm(normal)
+        if norm == 0:
+            raise error("plane normal is zero; give the direction the plane faces", "normal")
+        if abs(norm - 1.0) > _UNIT_TOL:
+            raise error(f"plane normal must be a unit vector, got norm {norm:.12g}; "
+                        "normalise it", "normal")
+        _check_vector([item.offset], 1, error, "offset")
+    else:
+        _check_vector(item.center, 3, error, "center")
+        size = _check_vector(item.size, 3, error, "size")
+        if np.any(size <= 0):
+            raise error(f"box edge lengths must be positive, got {size.tolist()}", "size")
+    for name in ("friction", "restitution"):
+        if getattr(item, name) is None:  # unlike a body's, a surface's are not optional
+            raise error(f"a terrain surface needs a {name}", name)
+    _check_surface(item, error)
+
+
+def _check_contact_exclude(pairs, body_names, error: ErrorFactory) -> None:
+    for pair in pairs:
+        if len(pair) != 2:
+            raise error(f"each excluded pair names two bodies, got {list(pair)!r}",
+                        "contact_exclude")
+        for name in pair:
+            if name not in body_names:
+                hint = (" (terrain contact cannot be excluded)" if name == "world"
+                        else suggest(name, body_names))
+                raise error(f"unknown body '{name}'{hint} (bodies: {', '.join(body_names)})",
+                            "contact_exclude")
+        if pair[0] == pair[1]:
+            raise error(f"pair excludes body '{pair[0]}' from itself", "contact_exclude")
+
+
+def _check_max_contacts(spec: ModelSpec, error: ErrorFactory) -> None:
+    if spec.max_contacts is None:
+        return
+    value = spec.max_contacts
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) \
+            or value < 0:
+        raise error(f"must be a non-negative integer, got {value!r}", "max_contacts")
+    features = contact_features(spec)
+    needed = len(features)
+    if value < needed:
+        per_body = {}
+        for index in features.body:
+            per_body[spec.bodies[index].name] = per_body.get(spec.bodies[index].name, 0) + 1
+        detail = ", ".join(f"{name}: {n}" for name, n in per_body.items())
+        raise error(f"{value} contact slots are too few: the model has {needed} contact "
+                    f"features ({detail}), so it needs max_contacts >= {needed}",
+                    "max_contacts")

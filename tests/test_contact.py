@@ -125,3 +125,28 @@ def test_bouncing_ball_height_gradient_matches_analytic():
     assert abs(float(gh) - dz_dh) < 1e-6 * abs(dz_dh)
     assert abs(float(ge) - dz_de) < 1e-6 * abs(dz_de)
     assert abs(float(fd_h) - dz_dh) < 1e-5 * abs(dz_dh)
+
+
+def test_two_balls_exchange_velocities_and_the_jacobian_is_a_swap():
+    model = nj.load_model("two_balls")
+    st0 = nj.init_state(model)
+
+    def final_velocities(v):
+        vel = st0.bodies.vel.at[:, 0].set(v)
+        st = eqx.tree_at(lambda s: s.bodies.vel, st0, vel)
+        fin, _ = nj.rollout(model, st, 700, 1e-3)
+        return fin.bodies.vel[:, 0]
+
+    v0 = jnp.array([1.0, -1.0])
+    v1 = final_velocities(v0)
+    np.testing.assert_allclose(np.asarray(v1), [-1.0, 1.0], atol=1e-12)
+    swap = np.array([[0.0, 1.0], [1.0, 0.0]])
+    Jf = jax.jacfwd(final_velocities)(v0)
+    Jr = jax.jacrev(final_velocities)(v0)
+    print("jacfwd", np.asarray(Jf).tolist(), "jacrev", np.asarray(Jr).tolist())
+    np.testing.assert_allclose(np.asarray(Jf), swap, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(Jr), swap, atol=1e-6)
+    # Momentum along the line is conserved through the impact.
+    _, tr = nj.rollout(model, st0, 700, 1e-3)
+    p = np.asarray(tr.vel[:, :, 0]).sum(1)
+    np.testing.assert_allclose(p, 0.0, atol=1e-12)

@@ -10,12 +10,13 @@ import trimesh
 from newtonjax._io import (dump_model_spec, dumps_model_spec, load_model_spec,
                            loads_model_spec, validate_spec)
 from newtonjax._mass import shape_mass_properties, shape_trimesh
-from newtonjax._spec import ModelError, ShapeSpec
+from newtonjax._spec import ModelError, ShapeSpec, TerrainSpec
 from newtonjax.models import example_path, list_examples
 
 from helpers import assert_specs_equal, joint_velocity_residual, rotation_matrix
 
-EXAMPLES = ["chain5", "double_pendulum", "four_bar", "pendulum", "spinning_box", "tree9"]
+EXAMPLES = ["bouncing_ball", "chain5", "double_pendulum", "four_bar", "incline", "pendulum",
+            "resting_box", "spinning_box", "stairs", "table_push", "tree9", "two_balls"]
 
 # The issue's example of the format, read as text to load it from a string.
 ISSUE_SNIPPET = (pathlib.Path(__file__).parent / "data/issue_double_pendulum.toml").read_text()
@@ -207,6 +208,18 @@ def _as_kind(lines, kind, extra):
 MESH = 'shape = { kind = "mesh", file = "%s" }\nposition = [0.0, 0.0, -0.5]'
 SPRING = ('\n[[springs]]\nname = "s"\nbody_a = "upper"\npoint_a = [0, 0, 0]\n'
           'body_b = "%s"\npoint_b = [0, 0, 0]\nstiffness = 1.0\n')
+STAIRS = """
+[[terrain]]
+name = "steps"
+kind = "stairs"
+start = 1.0
+rise = 0.15
+run = 0.3
+count = 8
+width = 2.0
+friction = 0.8
+"""
+STEPS = "terrain[0] 'steps'"
 
 # (id, (old, new) replaced once in BASE (or text appended), entry, field, message part)
 BAD = [
@@ -284,6 +297,70 @@ BAD = [
                        'axis = [0.0, 1.0, 0.0]\nactuated = "yes"\n[[joints]]'), SHOULDER,
      "actuated", "true or false"),
     ("spring_body", ("", SPRING % "lowr"), "springs[0] 's'", "body_b", "did you mean 'lower'?"),
+    # --- terrain and contact ---
+    ("terrain_kind", ("", '\n[[terrain]]\nkind = "plain"\n'), "terrain[0]", "kind",
+     "did you mean 'plane'?"),
+    ("terrain_key", ("", '\n[[terrain]]\nkind = "plane"\nsize = [1, 1, 1]\n'), "terrain[0]",
+     "size", "a plane entry takes no 'size'"),
+    ("terrain_typo", ("", '\n[[terrain]]\nkind = "plane"\nfricton = 0.5\n'), "terrain[0]",
+     "fricton", "did you mean 'friction'?"),
+    ("plane_zero_normal", ("", '\n[[terrain]]\nname = "floor"\nkind = "plane"\n'
+                               'normal = [0.0, 0.0, 0.0]\n'), "terrain[0] 'floor'", "normal",
+     "plane normal is zero"),
+    ("box_missing_size", ("", '\n[[terrain]]\nkind = "box"\ncenter = [0, 0, 0]\n'),
+     "terrain[0]", "size", "missing required field 'size'"),
+    ("box_size", ("", '\n[[terrain]]\nkind = "box"\ncenter = [0, 0, 0]\n'
+                      'size = [1.0, 0.0, 1.0]\n'), "terrain[0]", "size",
+     "edge lengths must be positive"),
+    ("terrain_friction", ("", '\n[[terrain]]\nkind = "plane"\nfriction = -0.1\n'),
+     "terrain[0]", "friction", "non-negative"),
+    ("terrain_restitution", ("", '\n[[terrain]]\nkind = "plane"\nrestitution = 1.5\n'),
+     "terrain[0]", "restitution", "must lie in [0, 1]"),
+    ("duplicate_terrain", ("", '\n[[terrain]]\nname = "floor"\nkind = "plane"\n'
+                               '[[terrain]]\nname = "floor"\nkind = "plane"\noffset = 1.0\n'),
+     "terrain[1] 'floor'", "name", "duplicate name 'floor' (also terrain[0])"),
+    ("stairs_count", ("", STAIRS.replace("count = 8", "count = 0")), STEPS, "count",
+     "at least one step, got count = 0"),
+    ("stairs_count_type", ("", STAIRS.replace("count = 8", "count = 8.5")), STEPS, "count",
+     "expected an integer, got a float (8.5)"),
+    ("stairs_rise", ("", STAIRS.replace("rise = 0.15", "rise = 0.0")), STEPS, "rise",
+     "positive"),
+    ("stairs_run", ("", STAIRS.replace("run = 0.3", "run = -0.3")), STEPS, "run", "positive"),
+    ("stairs_missing", ("", STAIRS.replace("width = 2.0\n", "")), STEPS, "width",
+     "missing required field 'width'"),
+    ("stairs_friction", ("", STAIRS.replace("friction = 0.8", "friction = -1.0")), STEPS,
+     "friction", "non-negative"),
+    ("stairs_key", ("", STAIRS.replace("width = 2.0", "width = 2.0\nsize = [1, 1, 1]")), STEPS,
+     "size", "a stairs entry takes no 'size'"),
+    ("contact_kind", ("position = [0.0, 0.0, -0.5]",
+                      'position = [0.0, 0.0, -0.5]\ncontact = "shapes"'), UPPER, "contact",
+     "did you mean 'shape'?"),
+    ("contact_no_shape", ("position = [0.0, 0.0, -0.5]",
+                          'position = [0.0, 0.0, -0.5]\ncontact = "shape"'), UPPER, "contact",
+     "the body has none; add a shape, or give contact_points"),
+    ("contact_points_row", ("position = [0.0, 0.0, -0.5]",
+                            "position = [0.0, 0.0, -0.5]\ncontact_points = [[0.0, 0.1]]"),
+     UPPER, "contact_points", "expected an array of 3 numbers"),
+    ("contact_points_flat", ("position = [0.0, 0.0, -0.5]",
+                             "position = [0.0, 0.0, -0.5]\ncontact_points = [0.0, 0.1, 0.2]"),
+     UPPER, "contact_points", "expected an array of 3 numbers, got a float"),
+    ("contact_points_empty", ("position = [0.0, 0.0, -0.5]",
+                              "position = [0.0, 0.0, -0.5]\ncontact_points = []"),
+     UPPER, "contact_points", "expected an array of points"),
+    ("body_restitution", ("position = [0.0, 0.0, -0.5]", "position = [0.0, 0.0, -0.5]\n"
+                          "contact_points = [[0, 0, -0.5]]\nrestitution = -0.5"), UPPER,
+     "restitution", "must lie in [0, 1]"),
+    ("body_friction_alone", ("position = [0.0, 0.0, -0.5]",
+                             "position = [0.0, 0.0, -0.5]\nfriction = 0.5"), UPPER, "friction",
+     "no contact geometry"),
+    ("exclude_unknown", ('name = "bad"', 'name = "bad"\ncontact_exclude = [["upper", "lowr"]]'),
+     None, "contact_exclude", "unknown body 'lowr'; did you mean 'lower'?"),
+    ("exclude_self", ('name = "bad"', 'name = "bad"\ncontact_exclude = [["upper", "upper"]]'),
+     None, "contact_exclude", "from itself"),
+    ("exclude_format", ('name = "bad"', 'name = "bad"\ncontact_exclude = ["upper", "lower"]'),
+     None, "contact_exclude", "expected body-name pairs"),
+    ("max_contacts_type", ('name = "bad"', 'name = "bad"\nmax_contacts = 4.0'), None,
+     "max_contacts", "expected an integer"),
 ]
 
 
@@ -388,3 +465,146 @@ def test_example_numbers():
     assert {j.parent for j in tree.joints} <= {b.name for b in tree.bodies}  # floating
     chain = load_model_spec(example_path("chain5"))
     assert chain.bodies[0].mass == pytest.approx(1000 * np.pi * 0.03**2 * (0.3 + 0.04))
+
+
+# --- terrain and contact ---
+
+CONTACT_SNIPPET = (pathlib.Path(__file__).parent / "data/issue_contact.toml").read_text()
+
+
+def test_issue_contact_snippet_loads():
+    spec = loads_model_spec(CONTACT_SNIPPET)
+    floor, table = spec.terrain
+    assert (floor.name, floor.kind, floor.offset, floor.friction) == ("terrain[0]", "plane",
+                                                                      0.0, 0.8)
+    np.testing.assert_array_equal(floor.normal, [0, 0, 1])
+    assert (table.name, table.kind, table.friction, table.restitution) == ("terrain[1]", "box",
+                                                                           0.3, 0.0)
+    np.testing.assert_array_equal(table.center, [0.0, 0.0, 0.4])
+    np.testing.assert_array_equal(table.size, [2.0, 1.0, 0.8])
+    (ball,) = spec.bodies
+    assert ball.contact == "shape" and ball.contact_points is None
+    assert ball.restitution is None and ball.friction is None
+    assert spec.contact_exclude == () and spec.max_contacts is None
+
+
+def test_terrain_entries():
+    spec = loads_model_spec(BASE.replace('name = "upper"', 'name = "upper"\ncontact = "shape"\n'
+                                         'shape = { kind = "sphere", radius = 0.1 }') + """
+[[terrain]]
+kind = "plane"
+normal = [0.0, 3.0, 4.0]
+offset = 0.5
+[[terrain]]
+kind = "stairs"
+start = -1.0
+rise = 0.2
+run = 0.5
+count = 3
+width = 1.0
+base = 0.1
+center_y = 2.0
+restitution = 0.25
+[[terrain]]
+name = "top"
+kind = "stairs"
+start = 0.0
+rise = 0.1
+run = 0.2
+count = 2
+width = 1.0
+landing = 1.2
+""")
+    plane = spec.terrain[0]
+    np.testing.assert_allclose(plane.normal, [0.0, 0.6, 0.8], rtol=1e-15)  # normalised
+    assert plane.offset == 0.5 and plane.restitution == 0.0 and plane.group is None
+    steps = spec.terrain[1:4]
+    assert [s.name for s in steps] == [f"stairs[1].step[{k}]" for k in range(3)]
+    assert {s.group for s in steps} == {"stairs[1]"}
+    for k, step in enumerate(steps):
+        # x in [start + k run, start + (k + 1) run], z in [base, base + (k + 1) rise].
+        np.testing.assert_allclose(step.center, [-1.0 + (k + 0.5) * 0.5, 2.0,
+                                                 0.1 + (k + 1) * 0.1])
+        np.testing.assert_allclose(step.size, [0.5, 1.0, (k + 1) * 0.2])
+        assert (step.friction, step.restitution) == (0.8, 0.25)
+    first, landing = spec.terrain[4:]
+    assert (first.name, landing.name, landing.group) == ("top.step[0]", "top.step[1]", "top")
+    np.testing.assert_allclose(landing.center, [0.2 + 0.6, 0.0, 0.1])  # 1.2 m deep landing
+    np.testing.assert_allclose(landing.size, [1.2, 1.0, 0.2])
+
+
+def test_max_contacts():
+    points = ('position = [0.0, 0.0, -1.5]\n'
+              'contact_points = [[0, 0, 0.5], [0, 0, -0.5], [0, 0.1, 0]]')
+    base = BASE.replace("position = [0.0, 0.0, -1.5]", points)
+    for value in (3, 16):
+        text = base.replace('name = "bad"', f'name = "bad"\nmax_contacts = {value}')
+        spec = loads_model_spec(text)
+        assert spec.max_contacts == value
+        again = loads_model_spec(dumps_model_spec(spec))
+        assert again.max_contacts == value and isinstance(again.max_contacts, int)
+    with pytest.raises(ModelError) as info:
+        loads_model_spec(base.replace('name = "bad"', 'name = "bad"\nmax_contacts = 2'))
+    message = str(info.value)
+    assert "field 'max_contacts'" in message and "<string>:2" in message
+    assert "3 contact features (lower: 3)" in message and "max_contacts >= 3" in message
+
+
+def test_round_trip_contact(tmp_path):
+    text = CHAIN_WITH_TERRAIN
+    spec = load_model_spec(_write(tmp_path, text, "contact.toml"))
+    assert spec.contact_exclude == (("lower", "upper"),) and spec.max_contacts == 12
+    assert [t.group for t in spec.terrain] == [None, None, "stairs[2]", "stairs[2]"]
+    again = loads_model_spec(dumps_model_spec(spec))
+    # `contact_exclude` holds names, which assert_specs_equal does not compare.
+    assert again.contact_exclude == spec.contact_exclude
+    assert_specs_equal(dataclasses.replace(spec, contact_exclude=()),
+                       dataclasses.replace(again, contact_exclude=()))
+    upper = again.bodies[0]
+    assert (upper.contact, upper.restitution, upper.friction) == ("shape", 0.4, 0.6)
+    np.testing.assert_array_equal(again.bodies[1].contact_points, [[0, 0, -0.5], [0, 0.1, 0]])
+
+
+CHAIN_WITH_TERRAIN = BASE.replace('name = "bad"', 'name = "bad"\nmax_contacts = 12\n'
+                                  'contact_exclude = [["lower", "upper"]]').replace(
+    'name = "upper"', 'name = "upper"\ncontact = "shape"\nrestitution = 0.4\nfriction = 0.6\n'
+    'shape = { kind = "capsule", radius = 0.05, length = 0.9 }').replace(
+    "position = [0.0, 0.0, -1.5]",
+    "position = [0.0, 0.0, -1.5]\ncontact_points = [[0, 0, -0.5], [0, 0.1, 0]]") + """
+[[terrain]]
+name = "floor"
+kind = "plane"
+normal = [0.0, 0.0, 1.0]
+offset = -2.0
+restitution = 0.3
+[[terrain]]
+name = "table"
+kind = "box"
+center = [0.5, 0.0, -1.8]
+size = [0.4, 0.4, 0.4]
+friction = 0.2
+[[terrain]]
+kind = "stairs"
+start = 1.0
+rise = 0.1
+run = 0.25
+count = 2
+width = 1.0
+"""
+
+
+def test_validate_python_terrain():
+    spec = loads_model_spec(CHAIN_WITH_TERRAIN)
+    floor = dataclasses.replace(spec.terrain[0], normal=np.array([0.0, 0.0, 2.0]))
+    with pytest.raises(ModelError, match=r"terrain\[0\] 'floor', field 'normal'.*unit"):
+        validate_spec(dataclasses.replace(spec, terrain=(floor,)))
+    stairs = TerrainSpec("steps", "stairs")
+    with pytest.raises(ModelError, match=r"terrain\[0\] 'steps', field 'kind'.*expanded"):
+        validate_spec(dataclasses.replace(spec, terrain=(stairs,)))
+    lower = dataclasses.replace(spec.bodies[1], contact_points=np.zeros((2, 2)))
+    with pytest.raises(ModelError, match=r"'lower', field 'contact_points'.*\(k, 3\)"):
+        validate_spec(dataclasses.replace(spec, bodies=(spec.bodies[0], lower)))
+    with pytest.raises(ModelError, match=r"field 'max_contacts'.*non-negative integer"):
+        validate_spec(dataclasses.replace(spec, max_contacts=-1))
+    with pytest.raises(ModelError, match=r"field 'contact_exclude'.*world.*cannot be excluded"):
+        validate_spec(dataclasses.replace(spec, contact_exclude=(("upper", "world"),)))
