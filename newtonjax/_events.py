@@ -23,7 +23,7 @@ from ._assembly import assemble
 from ._contact import OFF, SPEED_TOL, STICK, TOUCH_TOL, contact_geometry, point_velocity_after, update_modes
 from ._integrate import advance
 from ._kinematics import BodyState, kinematics
-from ._solve import solve
+from ._solve import Solution, solve
 
 N_PASSES = 4
 N_BISECT = 14  # isolates a touch-down to dt / 2^14 before the Newton steps
@@ -40,9 +40,9 @@ def _contact_forces(model, layout, x):
 def solve_contacts(model, equations, state, params, dt, *, impulse=False, vn_target=None):
     """Solve with active-set passes over the contact modes.
 
-    **Returns:** `(sol, system, mode, sdir, settled)`: the solution with the modes it was
-    solved under, those modes, the next guess of the sliding directions, and whether the
-    last pass changed nothing.
+    **Returns:** `(sol, geom, mode, sdir, settled)`: the solution with the modes it was
+    solved under, the contact geometry, the modes for the next step, the sliding
+    directions, and whether the last pass changed nothing.
     """
     layout = equations.layout
 
@@ -53,25 +53,27 @@ def solve_contacts(model, equations, state, params, dt, *, impulse=False, vn_tar
         h = 1.0 if impulse else dt
         v_after = point_velocity_after(system.geom, sol.acc, h, model)
         new_mode, new_sdir = update_modes(system.geom, mode, sdir, _contact_forces(model, layout, sol.x), v_after)
-        return sol, system, new_mode, new_sdir
+        return sol, new_mode, new_sdir
 
-    sol, system, nxt, nsdir = run(state.contact_mode, state.contact_dir)
-    mode = state.contact_mode
+    # Every pass is one traced solve inside the scan (compile time is paid once); passes
+    # after the modes settle are skipped by the cond. The first pass always runs.
+    geom = contact_geometry(model, kinematics(model, state.bodies))
+    blank = Solution(x=jnp.zeros(layout.n_x), acc=jnp.zeros((model.n_bodies, 6)), residual=jnp.asarray(0.0))
 
     def one_pass(carry, _):
-        sol, mode, nxt, nsdir = carry
-        settled = jnp.all(nxt == mode)
+        sol, mode, nxt, nsdir, started = carry
+        settled = started & jnp.all(nxt == mode)
 
         def again(_):
-            s2, _, n2, d2 = run(nxt, nsdir)
-            return s2, nxt, n2, d2
+            s2, n2, d2 = run(nxt, nsdir)
+            return s2, nxt, n2, d2, jnp.asarray(True)
 
         return jax.lax.cond(settled, lambda _: carry, again, None), None
 
-    (sol, mode, nxt, nsdir), _ = jax.lax.scan(one_pass, (sol, mode, nxt, nsdir), None, length=N_PASSES - 1)
+    init = (blank, state.contact_mode, state.contact_mode, state.contact_dir, jnp.asarray(False))
+    (sol, mode, nxt, nsdir, _), _ = jax.lax.scan(one_pass, init, None, length=N_PASSES)
     settled = jnp.all(nxt == mode)
-    # `system` is the first pass's: its geometry and joint errors do not depend on the modes.
-    return sol, system, jnp.where(settled, mode, nxt), nsdir, settled
+    return sol, geom, jnp.where(settled, mode, nxt), nsdir, settled
 
 
 def _distances(model, bodies):
@@ -100,15 +102,15 @@ def _isolate(model, bodies, acc, dt, crossing):
 
 
 def contact_step(model, equations, state, params, dt):
-    """One semi-implicit Euler step with contact. Returns (bodies, mode, sdir, sol, system, events)."""
-    sol, system, mode, sdir, settled = solve_contacts(model, equations, state, params, dt)
+    """One semi-implicit Euler step with contact. Returns (bodies, mode, sdir, sol, events)."""
+    sol, geom0, mode, sdir, settled = solve_contacts(model, equations, state, params, dt)
     b0 = state.bodies
     end = advance(model, b0, sol.acc, dt)
-    g0 = system.geom.dist
+    g0 = geom0.dist
     off = state.contact_mode == OFF
     crossing = off & (g0 > 0.0) & (_distances(model, end) < 0.0)
     # An off contact already touching and closing fast: an impact at the start of the step.
-    vn0 = jnp.sum(system.geom.vel * system.geom.normal, -1)
+    vn0 = jnp.sum(geom0.vel * geom0.normal, -1)
     immediate = off & (g0 <= TOUCH_TOL) & (vn0 < -BOUNCE_SPEED)
     any_event = jnp.any(crossing | immediate)
 
@@ -142,7 +144,7 @@ def contact_step(model, equations, state, params, dt):
     bodies, mode, sdir, sol, touchdown, frac, settled = jax.lax.cond(any_event, event, no_event, None)
     released = (state.contact_mode != OFF) & (mode == OFF)
     events = dict(touchdown=touchdown, touchdown_time=state.t + frac * dt, release=released, settled=settled)
-    return bodies, mode, sdir, sol, system, events
+    return bodies, mode, sdir, sol, events
 
 
 def event_log(model, traj) -> list[dict]:

@@ -12,7 +12,7 @@ import numpy as np
 from ._assembly import assemble, make_instant
 from ._custom_types import Array, Bool, Float, Int
 from ._equations import Equations, empty_equations
-from ._kinematics import BodyState, joint_rows
+from ._kinematics import BodyState, joint_rows, kinematics
 from ._math import quat_derivative, quat_normalize
 from ._model import Model
 from ._events import contact_step
@@ -97,18 +97,20 @@ def step(model: Model, state: State, dt, *, equations: Equations | None = None, 
     if k:
         if integrator != "euler":
             raise ValueError(f"model '{model.name}' has contact: it needs the 'euler' integrator "
-                             "(contacts are velocity-level hinges), not {integrator!r}")
-        bodies, mode, sdir, sol, system, ev = contact_step(model, equations, state, params, dt)
+                             f"(contacts are velocity-level hinges), not {integrator!r}")
+        joint_error = joint_rows(model, kinematics(model, state.bodies))[2]
+        bodies, mode, sdir, sol, ev = contact_step(model, equations, state, params, dt)
         state = eqx.tree_at(lambda s: (s.contact_mode, s.contact_dir), state, (mode, sdir))
     else:
         advance = _euler if integrator == "euler" else _rk4
         bodies, sol, system = advance(model, equations, state, params, dt)
+        joint_error = system.joint_error
         mode = state.contact_mode
         ev = dict(touchdown=jnp.zeros(0, bool), touchdown_time=jnp.zeros(0), release=jnp.zeros(0, bool),
                   settled=jnp.asarray(True))
     new = eqx.tree_at(lambda s: (s.bodies, s.t, s.n_steps), state, (bodies, state.t + dt, state.n_steps + 1))
     info = StepInfo(
-        constraint_error=jnp.max(jnp.abs(system.joint_error), initial=0.0),
+        constraint_error=jnp.max(jnp.abs(joint_error), initial=0.0),
         residual=sol.residual,
         joint_wrench=sol.x[lay.joint_offset: lay.contact_offset].reshape(model.n_joints, 6),
         user=sol.x[lay.user_offset:],
