@@ -41,6 +41,17 @@ def atomic_path(path, force: bool = False):
             os.unlink(tmp)
 
 
+EVENT_DTYPE = np.dtype([("time", "f8"), ("kind", "U16"), ("body", "U64"), ("other", "U64"), ("slot", "i4")])
+
+
+def events_array(model: Model, traj: Trajectory) -> np.ndarray:
+    """The event log as a structured array (time, kind, body, other, slot): loads without pickle."""
+    from ._events import event_log
+
+    rows = [(e["time"], e["kind"], e["bodies"][0], e["bodies"][1], e["slot"]) for e in event_log(model, traj)]
+    return np.array(rows, dtype=EVENT_DTYPE)
+
+
 def trajectory_arrays(model: Model, traj: Trajectory, **extra) -> dict[str, np.ndarray]:
     """The npz fields of a trajectory (see `save_trajectory`)."""
     arrays = {
@@ -58,6 +69,10 @@ def trajectory_arrays(model: Model, traj: Trajectory, **extra) -> dict[str, np.n
         "joint_kinds": np.array(model.joint_kinds),
         "joint_q": np.asarray(traj.joint_q),
         "joint_wrench": np.asarray(traj.joint_wrench),
+        "contact_force": np.asarray(traj.contact_force),
+        "contact_mode": np.asarray(traj.contact_mode),
+        "contact_settled": np.asarray(traj.settled),
+        "events": events_array(model, traj),
     }
     arrays.update({k: np.asarray(v) for k, v in extra.items()})
     return arrays
@@ -75,7 +90,9 @@ def save_trajectory(path, model: Model, traj: Trajectory, *, force: bool = False
     **Returns:** the path. Fields: `t` (T,), `body_names` (N,), `body_mass` (N,), `pos`
     (T,N,3), `quat` (T,N,4 wxyz), `vel` (T,N,3), `omega` (T,N,3, world frame), `energy` (T,),
     `constraint_error` (T,), `residual` (T,), `joint_names`, `joint_kinds`, `joint_q`
-    (T,J,3), `joint_wrench` (T,J,6).
+    (T,J,3), `joint_wrench` (T,J,6), `contact_force` (T,K,3, on the body, world axes),
+    `contact_mode` (T,K: 0 off, 1 stick, 2 slide), `contact_settled` (T,), `events`
+    (structured: time, kind, body, other, slot).
     """
     with atomic_path(path, force) as tmp:
         with open(tmp, "wb") as f:

@@ -70,17 +70,24 @@ def _cmd_simulate(args) -> int:
     nj.save_trajectory(args.out, model, traj, force=args.force)
     if args.plot:
         nj.plot_trajectory(model, traj, args.plot)
+    from newtonjax._events import event_log
+
+    events = event_log(model, traj)
     eqs = nj.empty_equations(model)
-    n_rows = 6 * model.n_bodies + 6 * model.n_joints
+    n_rows = 6 * model.n_bodies + 6 * model.n_joints + 3 * model.n_contacts
     e = np.asarray(traj.energy)
     print(f"newtonjax simulate: {model.name}")
     print(statistics_table([
         ("bodies", model.n_bodies),
         ("joints", f"{model.n_joints} ({model.n_dof} degrees of freedom)"),
         ("unknowns", eqs.layout.n_x),
-        ("equations active", f"{n_rows} (Newton-Euler {6 * model.n_bodies}, joints {6 * model.n_joints})"),
+        ("equations active", f"{n_rows} (Newton-Euler {6 * model.n_bodies}, joints {6 * model.n_joints}, "
+                             f"contacts {3 * model.n_contacts})"),
         ("steps", f"{stats['n_steps']} of {args.dt:g} s ({args.integrator})"),
-        ("events", 0),
+        ("contact slots", model.n_contacts),
+        ("events", f"{len(events)} ({sum(e['kind'] == 'touchdown' for e in events)} touch-downs, "
+                   f"{sum(e['kind'] == 'release' for e in events)} releases)"),
+        ("active-set passes unsettled", f"{int(np.sum(~np.asarray(traj.settled)))} steps"),
         ("max solver residual", f"{float(np.max(traj.residual)):.3e}"),
         ("max constraint error", f"{float(np.max(traj.constraint_error)):.3e}"),
         ("energy change", f"{e[-1] - e[0]:+.4e} J (max |dE| {np.max(np.abs(e - e[0])):.4e} J)"),

@@ -88,3 +88,17 @@ def test_examples_command_lists_bundled_models(capsys):
     out = capsys.readouterr().out
     for name in ("pendulum", "double_pendulum", "spinning_box", "four_bar", "chain5", "tree9"):
         assert name in out
+
+
+def test_simulate_contact_model_writes_forces_modes_and_events(tmp_path):
+    out = tmp_path / "ball.npz"
+    assert main(["simulate", "bouncing_ball", "--seconds", "1.0", "--out", str(out), "--plot", str(tmp_path / "b.png")]) == 0
+    d = np.load(out)
+    T = 1001
+    assert d["contact_force"].shape == (T, 1, 3)
+    assert d["contact_mode"].shape == (T, 1)
+    ev = d["events"]
+    assert ev.dtype.names == ("time", "kind", "body", "other", "slot")
+    assert ev["kind"][0] == "touchdown" and ev["body"][0] == "ball" and ev["other"][0] == "terrain"
+    assert abs(ev["time"][0] - np.sqrt(2 / 9.81)) < 1e-9
+    assert (tmp_path / "b.png").stat().st_size > 10_000
