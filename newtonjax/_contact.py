@@ -179,9 +179,14 @@ def update_modes(geom: ContactGeom, mode, sdir, force, v_after):
     new = jnp.where(tensile, OFF, mode)
     new = jnp.where(breaks, SLIDE, new)
     new = jnp.where(reverses, STICK, new)
-    new = jnp.where(touches, STICK, new)
+    # A touch-down while the point moves along the surface starts sliding that way.
+    v_now_t = geom.vel - jnp.sum(geom.vel * n, -1)[:, None] * n
+    v_now_tn = _norm(v_now_t)
+    lands_sliding = touches & (v_now_tn > SPEED_TOL)
+    new = jnp.where(touches, jnp.where(lands_sliding, SLIDE, STICK), new)
     slip = -ft / jnp.where(ft_norm > 0, ft_norm, 1.0)[:, None]
     sdir = jnp.where(breaks[:, None], slip, sdir)
+    sdir = jnp.where(lands_sliding[:, None], v_now_t / jnp.where(v_now_tn > 0, v_now_tn, 1.0)[:, None], sdir)
     moving = (new == SLIDE) & (vt_norm > SPEED_TOL) & ~reverses
     sdir = jnp.where(moving[:, None], vt / jnp.where(vt_norm > 0, vt_norm, 1.0)[:, None], sdir)
     return new, sdir
