@@ -81,6 +81,14 @@ def contact_geometry(model, kin: Kinematics) -> ContactGeom:
         own = lambda v: jnp.where(jnp.isnan(v), 0.0, v)  # noqa: E731
         mu.append(jnp.minimum(own(model.contact_friction[i]), own(model.contact_friction[j])))
         e.append(jnp.minimum(own(model.contact_restitution[i]), own(model.contact_restitution[j])))
+    if model.edge_body:
+        d_e, n_e, pa_e, pb_e = _edge_geometry(model, kin)
+        dist.append(d_e)
+        normal.append(n_e)
+        point_a.append(pa_e)
+        point_b.append(pb_e)
+        mu.append(model.edge_friction)
+        e.append(model.edge_restitution)
     cat = jnp.concatenate
     dist, normal, mu, e, pa, pb = cat(dist), cat(normal), cat(mu), cat(e), cat(point_a), cat(point_b)
     a, b = (np.array(x, dtype=int) for x in model.contact_bodies)
@@ -88,6 +96,45 @@ def contact_geometry(model, kin: Kinematics) -> ContactGeom:
     vel = (kin.vel[a] + jnp.cross(kin.omega[a], arm)) - (kin.vel[b] + jnp.cross(kin.omega[b], arm_b))
     t1, t2 = _tangents(normal)
     return ContactGeom(pa, arm, arm_b, dist, normal, t1, t2, vel, mu, e)
+
+
+EDGE_INSET = 1e-3  # edge slots sit this fraction of the box's span inside its ends
+EDGE_FAR = 1e3  # the gap of an edge slot that is not under a face (m): never touching
+EDGE_MARGIN = 1e-5  # m
+
+
+def _edge_geometry(model, kin):
+    """Terrain edges against body box faces. Each slot sits at one end of the part of the
+    edge the box spans (the box's corners projected onto the edge, clipped to the edge).
+    Where that point is under one of the box's faces, the gap is its distance to the face
+    and the push is along the face's inward normal; elsewhere the box's own corners and
+    edges are nearest, which the corner features and the terrain's box distance handle,
+    and the slot reads EDGE_FAR."""
+    b = np.array(model.edge_body, dtype=int)
+    R, r = kin.rot[b], kin.pos[b]
+    half = model.edge_half
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
+    corners = r[:, None] + jnp.einsum("eij,ecj->eci", R, signs[None] * half[:, None])  # (E, 8, 3)
+    d = model.edge_p1 - model.edge_p0
+    proj = jnp.einsum("eci,ei->ec", corners - model.edge_p0[:, None], d) / jnp.sum(d * d, -1)[:, None]
+    lo, hi = jnp.min(proj, -1), jnp.max(proj, -1)
+    inset = EDGE_INSET * (hi - lo)
+    end = np.array(model.edge_end, dtype=bool)
+    s = jnp.clip(jnp.where(end, hi - inset, lo + inset), 0.0, 1.0)
+    p = model.edge_p0 + s[:, None] * d
+    q = jnp.einsum("eji,ej->ei", R, p - r)  # body frame
+    out = jnp.abs(q) - half
+    axis = jnp.argmax(out, -1)  # the face: beyond it (outside) or nearest to it (inside)
+    pick = (jnp.arange(3) == axis[:, None]).astype(q.dtype)
+    # Under the face means strictly within its extent along the other two axes: an edge
+    # flush with the face's border (a table edge level with a sliding box's bottom, seen
+    # from the box's front face) is not a contact with that face.
+    on_face = jnp.all((pick > 0) | (out < -EDGE_MARGIN), -1)
+    sign = jnp.where(q >= 0, 1.0, -1.0)
+    n_body = pick * sign
+    gap = jnp.where(on_face, jnp.sum(pick * out, -1), EDGE_FAR)
+    outward = jnp.einsum("eij,ej->ei", R, n_body)
+    return gap, -outward, p - jnp.where(on_face, gap, 0.0)[:, None] * outward, p
 
 
 def contact_wrench_map(model, geom: ContactGeom):

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._assembly import assemble
-from ._contact import OFF, SPEED_TOL, STICK, TOUCH_TOL, contact_geometry, point_velocity_after, update_modes
+from ._contact import EDGE_FAR, OFF, SPEED_TOL, STICK, TOUCH_TOL, contact_geometry, point_velocity_after, update_modes
 from ._integrate import advance
 from ._kinematics import BodyState, kinematics
 from ._solve import Solution, solve
@@ -108,7 +108,9 @@ def contact_step(model, equations, state, params, dt):
     end = advance(model, b0, sol.acc, dt)
     g0 = geom0.dist
     off = state.contact_mode == OFF
-    crossing = off & (g0 > 0.0) & (_distances(model, end) < 0.0)
+    # A slot that was out of reach (an edge slot not under a face) cannot cross by
+    # coming into reach: it starts from a gap of EDGE_FAR.
+    crossing = off & (g0 > 0.0) & (g0 < 0.5 * EDGE_FAR) & (_distances(model, end) < 0.0)
     # An off contact already touching and closing fast: an impact at the start of the step.
     vn0 = jnp.sum(geom0.vel * geom0.normal, -1)
     immediate = off & (g0 <= TOUCH_TOL) & (vn0 < -BOUNCE_SPEED)

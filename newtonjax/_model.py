@@ -117,6 +117,8 @@ class Model(eqx.Module):
     shapes: tuple[ShapeSpec | None, ...] = eqx.field(static=True)
     contact_body: tuple[int, ...] = eqx.field(static=True)  # body of each feature (terrain slot)
     contact_pairs: tuple[tuple[int, int], ...] = eqx.field(static=True)  # sphere features that may touch
+    edge_body: tuple[int, ...] = eqx.field(static=True)  # box body of each terrain-edge slot
+    edge_end: tuple[int, ...] = eqx.field(static=True)  # 0/1: slot at the low/high end of the box's span
 
     mass: Float[Array, " n_bodies"]
     inertia: Float[Array, "n_bodies 3 3"]
@@ -145,6 +147,11 @@ class Model(eqx.Module):
     contact_friction: Float[Array, " n_contacts"]  # NaN: the surface's
     contact_restitution: Float[Array, " n_contacts"]
     terrain: Terrain
+    edge_p0: Float[Array, "n_edges 3"]  # terrain box top edges (world), against body box faces
+    edge_p1: Float[Array, "n_edges 3"]
+    edge_half: Float[Array, "n_edges 3"]  # half extents of the body's box
+    edge_friction: Float[Array, " n_edges"]
+    edge_restitution: Float[Array, " n_edges"]
 
     @property
     def n_bodies(self) -> int:
@@ -156,15 +163,17 @@ class Model(eqx.Module):
 
     @property
     def n_contacts(self) -> int:
-        """Contact slots: one per feature against the terrain, then one per sphere pair."""
-        return len(self.contact_body) + len(self.contact_pairs)
+        """Contact slots: one per feature against the terrain, one per sphere pair, and two
+        per terrain-box top edge and box-shaped body (the edge against the body's faces)."""
+        return len(self.contact_body) + len(self.contact_pairs) + len(self.edge_body)
 
     @property
     def contact_bodies(self) -> tuple[tuple[int, ...], tuple[int, ...]]:
         """Per slot, the body the force acts on and the other side (n_bodies: the world)."""
         fb = self.contact_body
-        a = fb + tuple(fb[i] for i, _ in self.contact_pairs)
-        b = (self.n_bodies,) * len(fb) + tuple(fb[j] for _, j in self.contact_pairs)
+        a = fb + tuple(fb[i] for i, _ in self.contact_pairs) + self.edge_body
+        b = (self.n_bodies,) * (len(fb) + len(self.contact_pairs)) + (self.n_bodies,) * len(self.edge_body)
+        b = b[: len(fb)] + tuple(fb[j] for _, j in self.contact_pairs) + b[len(fb) + len(self.contact_pairs):]
         return a, b
 
     @property
@@ -214,6 +223,32 @@ class Model(eqx.Module):
         return self.joint_names.index(name)
 
 
+def _terrain_edges(spec: ModelSpec):
+    """Top edges of terrain boxes paired with box-shaped contact bodies.
+
+    A box sliding off a table must pivot on the table's edge, which touches the box's
+    face, not one of its corners (the paper's Figure 2): corner features cannot see that.
+    Each (edge, body) pair takes two slots, at the two ends of the part of the edge that
+    the box spans (a line contact is carried at both its ends, as two corners would).
+    """
+    rows = []
+    boxes = [t for t in spec.terrain if t.kind == "box"]
+    for bi, body in enumerate(spec.bodies):
+        if body.contact != "shape" or body.shape is None or body.shape.kind != "box":
+            continue
+        half = np.asarray(body.shape.size, float) / 2
+        for t in boxes:
+            c, h = np.asarray(t.center, float), np.asarray(t.size, float) / 2
+            top = c[2] + h[2]
+            corners = [np.array([c[0] + sx * h[0], c[1] + sy * h[1], top]) for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
+            mu = t.friction if body.friction is None else min(body.friction, t.friction)
+            e = t.restitution if body.restitution is None else body.restitution
+            for k in range(4):
+                for end in (0, 1):
+                    rows.append((bi, corners[k], corners[(k + 1) % 4], half, mu, e, end))
+    return rows
+
+
 def build_model(spec: ModelSpec) -> Model:
     """Turn a validated `ModelSpec` into a `Model`.
 
@@ -251,6 +286,7 @@ def build_model(spec: ModelSpec) -> Model:
     arr = lambda a, shape: jnp.asarray(np.array(a, float).reshape(shape))  # noqa: E731
     springs = spec.springs
     feats = contact_features(spec)
+    edges = _terrain_edges(spec)
     return Model(
         name=spec.name,
         body_names=names,
@@ -291,4 +327,11 @@ def build_model(spec: ModelSpec) -> Model:
         contact_friction=arr(feats.friction, (-1,)),
         contact_restitution=arr(feats.restitution, (-1,)),
         terrain=build_terrain(spec.terrain),
+        edge_body=tuple(r[0] for r in edges),
+        edge_end=tuple(r[6] for r in edges),
+        edge_p0=arr([r[1] for r in edges], (-1, 3)),
+        edge_p1=arr([r[2] for r in edges], (-1, 3)),
+        edge_half=arr([r[3] for r in edges], (-1, 3)),
+        edge_friction=arr([r[4] for r in edges], (-1,)),
+        edge_restitution=arr([r[5] for r in edges], (-1,)),
     )

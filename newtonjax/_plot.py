@@ -51,7 +51,7 @@ def plot_trajectory(model: Model, traj: Trajectory, path=None, title: str | None
             if f[:, k].max() > 0:
                 ax[2, 0].plot(t, f[:, k], lw=1, label=f"slot {k} ({model.body_names[a[k]]})")
         ax[2, 0].set(xlabel="t (s)", ylabel="|f| (N)", title="contact forces (impacts are impulses, not shown)")
-        if model.n_contacts <= 12:
+        if 0 < len(ax[2, 0].lines) <= 12:
             ax[2, 0].legend(fontsize=7)
         modes = np.asarray(traj.contact_mode)
         ax[2, 1].imshow(modes.T, aspect="auto", interpolation="nearest", cmap="viridis", vmin=0, vmax=2,

@@ -150,3 +150,40 @@ def test_two_balls_exchange_velocities_and_the_jacobian_is_a_swap():
     _, tr = nj.rollout(model, st0, 700, 1e-3)
     p = np.asarray(tr.vel[:, :, 0]).sum(1)
     np.testing.assert_allclose(p, 0.0, atol=1e-12)
+
+
+def test_box_pushed_off_a_table_pivots_on_the_table_edge():
+    # The paper's Figure 2: a box slides on a table (mu = 0.3), decelerating at mu g; once
+    # its front passes the edge it rests on its back corners and on the table's edge under
+    # its face; it tips only as its centre of mass passes the edge, pivoting on that edge,
+    # then falls and comes to rest on the floor.
+    model = nj.load_model("table_push")
+    final, tr = nj.rollout(model, nj.init_state(model), 2000, 1e-3)
+    t = np.asarray(tr.t)
+    x, z = np.asarray(tr.pos[:, 0, 0]), np.asarray(tr.pos[:, 0, 2])
+    mu, x0, v0 = 0.3, 0.7, 1.5
+    early = t < 0.15  # all four bottom corners on the table
+    fit = np.polyfit(t[early], x[early], 2)
+    assert abs(2 * fit[0] + mu * G) < 1e-6 * mu * G
+    # The centre of mass reaches the edge (x = 1) when x0 + v0 t - mu g t^2 / 2 = 1.
+    a = mu * G
+    t_edge = (v0 - np.sqrt(v0**2 - 2 * a * (1.0 - x0))) / a
+    t_cross = t[np.argmax(x >= 1.0)]
+    print(f"table: centre of mass at the edge at {t_cross:.3f} s, formula {t_edge:.4f} s")
+    assert abs(t_cross - t_edge) < 3e-3
+    K = len(model.contact_body)
+    fn_edge = np.linalg.norm(np.asarray(tr.contact_force[:, K:]), axis=-1).sum(1)
+    fn_corner = np.linalg.norm(np.asarray(tr.contact_force[:, :K]), axis=-1).sum(1)
+    pitch = np.asarray(tr.omega[:, 0, 1])
+    # Front over the edge, centre of mass still on the table: no tipping, the edge carries load.
+    between = (x > 0.91) & (x < 0.96)
+    assert np.all(np.abs(pitch[between]) < 1e-6)
+    assert np.all(fn_edge[between] > 1.0) and np.all(fn_corner[between] > 0.1)
+    # Past the edge it turns about the edge alone: the corners are off the table.
+    pivot = (x > 1.01) & (x < 1.06)
+    assert np.all(pitch[pivot] > 0.5) and np.all(fn_edge[pivot] > 1.0) and np.all(fn_corner[pivot] < 1e-9)
+    # It lands on the floor beyond the table and comes to rest on a face.
+    assert float(final.bodies.pos[0, 0]) > 1.1
+    assert abs(float(final.bodies.pos[0, 2]) - 0.1) < 1e-4
+    assert np.abs(np.asarray(final.bodies.vel)).max() < 1e-6
+    assert z.min() > 0.1 - 1e-4  # never through the floor
