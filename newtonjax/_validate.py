@@ -188,13 +188,20 @@ def check_body(body, error: ErrorFactory) -> None:
     _check_vector(body.velocity, 3, error, "velocity")
     _check_vector(body.angular_velocity, 3, error, "angular_velocity")
     _check_body_contact(body, error)
-    quat = _check_vector(body.orientation, 4, error, "orientation")
-    norm = np.linalg.norm(quat)
+    _check_unit(body.orientation, 4, error, "orientation", "orientation quaternion (w, x, y, z) has zero norm",
+                "orientation must be a unit quaternion")
+
+
+def _check_unit(value, n, error, field, zero_message, unit_message):
+    """An n-vector of unit length (a quaternion, a normal): the loader normalises file
+    values, so a non-unit one here comes from a spec built in Python."""
+    vec = _check_vector(value, n, error, field)
+    norm = np.linalg.norm(vec)
     if norm == 0:
-        raise error("orientation quaternion (w, x, y, z) has zero norm", "orientation")
+        raise error(zero_message, field)
     if abs(norm - 1.0) > _UNIT_TOL:
-        raise error(f"orientation must be a unit quaternion, got norm {norm:.12g}; "
-                    "normalise it", "orientation")
+        raise error(f"{unit_message}, got norm {norm:.12g}; normalise it", field)
+    return vec
 
 
 def _check_body_ref(name, body_names, error, field, allow_world=True):
@@ -223,13 +230,8 @@ def _check_joint(joint, body_names, error: ErrorFactory) -> None:
     if len(joint.axes) != n_axes:
         raise error(f"a {joint.kind} joint takes {n_axes} axes, got {len(joint.axes)}",
                     field if n_axes else "axis")
-    axes = [_check_vector(axis, 3, error, field) for axis in joint.axes]
-    for axis in axes:
-        norm = np.linalg.norm(axis)
-        if norm == 0:
-            raise error("joint axis is zero", field)
-        if abs(norm - 1.0) > _UNIT_TOL:
-            raise error(f"joint axis must be a unit vector, got norm {norm:.12g}", field)
+    axes = [_check_unit(axis, 3, error, field, "joint axis is zero", "joint axis must be a unit vector")
+            for axis in joint.axes]
     if n_axes == 2 and abs(np.dot(axes[0], axes[1])) > _PERPENDICULAR_TOL:
         raise error(f"a universal joint's axes must be perpendicular; their cosine is "
                     f"{np.dot(axes[0], axes[1]):.6g}", field)
@@ -314,13 +316,8 @@ def check_terrain(item, error: ErrorFactory) -> None:
     if item.group is not None and not isinstance(item.group, str):
         raise error(f"must be a string, got {item.group!r}", "group")
     if item.kind == "plane":
-        normal = _check_vector(item.normal, 3, error, "normal")
-        norm = np.linalg.norm(normal)
-        if norm == 0:
-            raise error("plane normal is zero; give the direction the plane faces", "normal")
-        if abs(norm - 1.0) > _UNIT_TOL:
-            raise error(f"plane normal must be a unit vector, got norm {norm:.12g}; "
-                        "normalise it", "normal")
+        _check_unit(item.normal, 3, error, "normal", "plane normal is zero; give the direction the plane faces",
+                    "plane normal must be a unit vector")
         _check_vector([item.offset], 1, error, "offset")
     else:
         _check_vector(item.center, 3, error, "center")
