@@ -194,11 +194,9 @@ def contact_rows(model, layout, geom: ContactGeom, mode, sdir, dt, vn_target=Non
 
 def point_velocity_after(geom: ContactGeom, acc, dt, model):
     """Relative contact point velocities after a step of dt with body accelerations acc."""
-    nb = model.n_bodies
     a, b = (np.array(x, dtype=int) for x in model.contact_bodies)
-    acc_w = jnp.concatenate([acc, jnp.zeros((1, 6))])
+    acc_w = jnp.concatenate([acc, jnp.zeros((1, 6))])  # the world does not accelerate
     dv = (acc_w[a, :3] + jnp.cross(acc_w[a, 3:], geom.arm)) - (acc_w[b, :3] + jnp.cross(acc_w[b, 3:], geom.arm_b))
-    del nb
     return geom.vel + dt * dv
 
 

@@ -172,8 +172,8 @@ class Model(eqx.Module):
         """Per slot, the body the force acts on and the other side (n_bodies: the world)."""
         fb = self.contact_body
         a = fb + tuple(fb[i] for i, _ in self.contact_pairs) + self.edge_body
-        b = (self.n_bodies,) * (len(fb) + len(self.contact_pairs)) + (self.n_bodies,) * len(self.edge_body)
-        b = b[: len(fb)] + tuple(fb[j] for _, j in self.contact_pairs) + b[len(fb) + len(self.contact_pairs):]
+        world = self.n_bodies
+        b = (world,) * len(fb) + tuple(fb[j] for _, j in self.contact_pairs) + (world,) * len(self.edge_body)
         return a, b
 
     @property

@@ -78,7 +78,7 @@ def _solve_kkt(system, Ay, by, D, keep, x0, n_acc, P, force_regularization):
     eps = force_regularization * (hd + 1e-2 * hbar)
     H = Hq + jnp.diag(eps * keep + hbar * (1.0 - keep))
     g = WLy.T @ r0
-    n_y, n_r = H.shape[0], Ay.shape[0]
+    n_y = H.shape[0]
     # Compliance on active rows (scaled like the rows' Schur complement |A_r|^2 / hbar)
     # keeps redundant rows solvable; inactive rows read mu_r = 0.
     # Equilibrate the unknowns by sqrt(mean diag H) and the rows to unit length before the

@@ -17,7 +17,7 @@ from ._math import quat_derivative, quat_normalize
 from ._model import Model
 from ._events import contact_step
 from ._integrate import advance
-from ._solve import Solution, solve
+from ._solve import solve
 from ._state import State
 
 INTEGRATORS = ("euler", "rk4")

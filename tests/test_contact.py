@@ -125,6 +125,7 @@ def test_bouncing_ball_height_gradient_matches_analytic():
     assert abs(float(gh) - dz_dh) < 1e-6 * abs(dz_dh)
     assert abs(float(ge) - dz_de) < 1e-6 * abs(dz_de)
     assert abs(float(fd_h) - dz_dh) < 1e-5 * abs(dz_dh)
+    assert abs(float(fd_e) - dz_de) < 1e-5 * abs(dz_de)
 
 
 def test_two_balls_exchange_velocities_and_the_jacobian_is_a_swap():

@@ -10,7 +10,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import newtonjax as nj
-from bank import box_inertia, chain, four_bar, pendulum, quat_y, rot_y
+from bank import box_inertia, chain, four_bar, pendulum
 from newtonjax import BodySpec, ModelSpec
 from newtonjax._math import quat_to_matrix
 
