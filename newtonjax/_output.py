@@ -33,6 +33,10 @@ def atomic_path(path, force: bool = False):
     path = check_writable(path, force)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
     os.close(fd)
+    # mkstemp makes the file private (0600); give it the mode a plain open() would.
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)
     try:
         yield pathlib.Path(tmp)
         os.replace(tmp, path)
