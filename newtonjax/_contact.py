@@ -206,9 +206,14 @@ def _norm(v):
     return jnp.where(sq > 0, jnp.sqrt(jnp.where(sq > 0, sq, 1.0)), 0.0)
 
 
-def update_modes(geom: ContactGeom, mode, sdir, force, v_after):
+def update_modes(geom: ContactGeom, mode, sdir, force, v_after, engage=True):
     """One active-set pass: release tensile contacts, stick <-> slide by the friction cone
-    and the sliding velocity, and catch resting touch-downs. Returns (mode, sdir)."""
+    and the sliding velocity, and catch resting touch-downs. Returns (mode, sdir).
+
+    `engage=False` allows only the changes that take constraint away (release, stick ->
+    slide): the last passes use it so that the passes cannot cycle, and a step never
+    ends on a solution whose contacts pull.
+    """
     n = geom.normal
     fn = jnp.sum(force * n, -1)
     ft = force - fn[:, None] * n
@@ -219,8 +224,8 @@ def update_modes(geom: ContactGeom, mode, sdir, force, v_after):
     active = mode != OFF
     tensile = active & (fn < -FORCE_TOL)
     breaks = (mode == STICK) & ~tensile & (ft_norm > geom.mu * fn + FORCE_TOL)
-    reverses = (mode == SLIDE) & ~tensile & (jnp.sum(vt * sdir, -1) < -SPEED_TOL)
-    touches = (mode == OFF) & (geom.dist < TOUCH_TOL) & (vn < -SPEED_TOL)
+    reverses = (mode == SLIDE) & ~tensile & (jnp.sum(vt * sdir, -1) < -SPEED_TOL) & engage
+    touches = (mode == OFF) & (geom.dist < TOUCH_TOL) & (vn < -SPEED_TOL) & engage
     new = jnp.where(tensile, OFF, mode)
     new = jnp.where(breaks, SLIDE, new)
     new = jnp.where(reverses, STICK, new)

@@ -25,7 +25,8 @@ from ._integrate import advance
 from ._kinematics import BodyState, kinematics
 from ._solve import Solution, solve
 
-N_PASSES = 4
+N_PASSES = 6
+N_RELEASE_ONLY = 2  # the last passes only release contacts or let them slide
 N_BISECT = 14  # isolates a touch-down to dt / 2^14 before the Newton steps
 N_NEWTON = 2
 # A contact that leaves an impact faster than this bounces (mode OFF), else it sticks.
@@ -46,13 +47,13 @@ def solve_contacts(model, equations, state, params, dt, *, impulse=False, vn_tar
     """
     layout = equations.layout
 
-    def run(mode, sdir):
+    def run(mode, sdir, engage=True):
         st = eqx.tree_at(lambda s: (s.contact_mode, s.contact_dir), state, (mode, sdir))
         system = assemble(model, equations, st, params, dt=dt, impulse=impulse, vn_target=vn_target)
         sol = solve(model, equations, system)
         h = 1.0 if impulse else dt
         v_after = point_velocity_after(system.geom, sol.acc, h, model)
-        new_mode, new_sdir = update_modes(system.geom, mode, sdir, _contact_forces(model, layout, sol.x), v_after)
+        new_mode, new_sdir = update_modes(system.geom, mode, sdir, _contact_forces(model, layout, sol.x), v_after, engage)
         return sol, new_mode, new_sdir
 
     # Every pass is one traced solve inside the scan (compile time is paid once); passes
@@ -60,18 +61,19 @@ def solve_contacts(model, equations, state, params, dt, *, impulse=False, vn_tar
     geom = contact_geometry(model, kinematics(model, state.bodies))
     blank = Solution(x=jnp.zeros(layout.n_x), acc=jnp.zeros((model.n_bodies, 6)), residual=jnp.asarray(0.0))
 
-    def one_pass(carry, _):
+    def one_pass(carry, i):
         sol, mode, nxt, nsdir, started = carry
         settled = started & jnp.all(nxt == mode)
 
         def again(_):
-            s2, n2, d2 = run(nxt, nsdir)
+            # The update after the next-to-last passes may only take constraint away.
+            s2, n2, d2 = run(nxt, nsdir, engage=i < N_PASSES - N_RELEASE_ONLY - 1)
             return s2, nxt, n2, d2, jnp.asarray(True)
 
         return jax.lax.cond(settled, lambda _: carry, again, None), None
 
     init = (blank, state.contact_mode, state.contact_mode, state.contact_dir, jnp.asarray(False))
-    (sol, mode, nxt, nsdir, _), _ = jax.lax.scan(one_pass, init, None, length=N_PASSES)
+    (sol, mode, nxt, nsdir, _), _ = jax.lax.scan(one_pass, init, jnp.arange(N_PASSES))
     settled = jnp.all(nxt == mode)
     return sol, geom, jnp.where(settled, mode, nxt), nsdir, settled
 
