@@ -14,6 +14,7 @@ from ._equations import (  # noqa: E402
     CostTerm as CostTerm,
     Equation as Equation,
     Equations as Equations,
+    Event as Event,
     EquationSystem as EquationSystem,
     LinearEquation as LinearEquation,
     PDEquation as PDEquation,
@@ -26,6 +27,7 @@ from ._io import (  # noqa: E402
     loads_model_spec as loads_model_spec,
     validate_spec as validate_spec,
 )
+from ._events import event_log as event_log  # noqa: E402
 from ._kinematics import BodyState as BodyState  # noqa: E402
 from ._model import Model as Model, build_model as build_model  # noqa: E402
 from ._output import (  # noqa: E402

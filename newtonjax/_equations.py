@@ -141,13 +141,27 @@ class CostTerm(eqx.Module):
         return L, t - b
 
 
+class Event(eqx.Module):
+    """A user-defined event: `guard(inst)` (a scalar) changing sign during a step.
+
+    `direction`: +1 fires on - to +, -1 on + to -, 0 on either. The crossing time is
+    isolated inside the step to `tolerance` seconds (DESIGN.md section 5).
+    """
+
+    name: str = eqx.field(static=True)
+    guard: Callable = eqx.field(static=True)
+    direction: int = eqx.field(static=True, default=0)
+    tolerance: float = eqx.field(static=True, default=1e-6)
+
+
 class Equations(eqx.Module):
-    """A built table: user unknowns, equation slots and cost terms, all static structure."""
+    """A built table: user unknowns, equation slots, cost terms and events, all static."""
 
     layout: Layout = eqx.field(static=True)
     slots: tuple[Equation, ...]
     costs: tuple[CostTerm, ...]
     force_regularization: float = eqx.field(static=True, default=1e-12)
+    events: tuple[Event, ...] = ()
 
     @property
     def slot_names(self) -> tuple[str, ...]:
@@ -186,6 +200,7 @@ class EquationSystem:
         self._unknowns: list[tuple[str, int]] = []
         self._slots: list[Equation] = []
         self._costs: list[CostTerm] = []
+        self._events: list[Event] = []
 
     def _layout(self) -> Layout:
         return Layout(self.model.n_bodies, self.model.n_joints, self.n_contacts, tuple(self._unknowns))
@@ -227,6 +242,22 @@ class EquationSystem:
         self._costs.append(CostTerm(name, quantity, float(weight), target))
         return self
 
+    def add_event(self, name: str, guard: Callable, direction: int = 0, tolerance: float = 1e-6) -> "EquationSystem":
+        """A user event: `guard(inst) -> scalar` crossing zero (see `Event`); it is logged with
+        its isolated time in every rollout."""
+        if name in (e.name for e in self._events) or name in ("touchdown", "release"):
+            raise ValueError(f"an event named '{name}' already exists")
+        if direction not in (-1, 0, 1):
+            raise ValueError(f"event '{name}': direction must be -1, 0 or +1, not {direction!r}")
+        if not tolerance > 0:
+            raise ValueError(f"event '{name}': tolerance must be positive, not {tolerance!r}")
+        self._events.append(Event(name, guard, int(direction), float(tolerance)))
+        return self
+
+    def add_time_event(self, name: str, time: float) -> "EquationSystem":
+        """An event at a given time (a guard t - time going through zero upwards)."""
+        return self.add_event(name, lambda inst, _t=float(time): inst.t - _t, +1, 1e-9)
+
     def build(self) -> Equations:
         """Check every slot and term against the model and freeze the table."""
         layout = self._layout()
@@ -240,7 +271,7 @@ class EquationSystem:
                 c.quantity.check(self.model, layout)
             except ValueError as e:
                 raise ValueError(f"cost term '{c.name}': {e}") from None
-        return Equations(layout, tuple(self._slots), tuple(self._costs), self.force_regularization)
+        return Equations(layout, tuple(self._slots), tuple(self._costs), self.force_regularization, tuple(self._events))
 
 
 def empty_equations(model: Model) -> Equations:

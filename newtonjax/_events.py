@@ -151,10 +151,11 @@ def contact_step(model, equations, state, params, dt):
     return bodies, mode, sdir, sol, events
 
 
-def event_log(model, traj) -> list[dict]:
+def event_log(model, traj, equations=None) -> list[dict]:
     """The events of a recorded rollout, in time order: dicts with `time`, `kind`
-    ("touchdown" or "release"), `bodies` (the body and what it touches: another body or
-    "terrain") and the contact `slot`."""
+    ("touchdown", "release", or a user event's name, given `equations`), `bodies` (the
+    body and what it touches: another body or "terrain"; empty for user events) and the
+    contact `slot` (-1 for user events)."""
     a, b = model.contact_bodies
     names = model.body_names + ("terrain",)
     td, rel = np.asarray(traj.touchdown), np.asarray(traj.release)
@@ -163,4 +164,58 @@ def event_log(model, traj) -> list[dict]:
     for kind, mask, times in (("touchdown", td, lambda i, k: tt[i, k]), ("release", rel, lambda i, k: t[i])):
         for i, k in zip(*np.nonzero(mask)):
             out.append({"time": float(times(i, k)), "kind": kind, "bodies": [names[a[k]], names[b[k]]], "slot": int(k)})
+    if equations is not None and equations.events:
+        fired, et = np.asarray(traj.event_fired), np.asarray(traj.event_time)
+        for i, k in zip(*np.nonzero(fired)):
+            out.append({"time": float(et[i, k]), "kind": equations.events[k].name, "bodies": [], "slot": -1})
     return sorted(out, key=lambda e: e["time"])
+
+
+def _bisections(events) -> int:
+    """Bisection count reaching each event's time tolerance for steps up to 10 ms."""
+    return int(np.clip(max(np.ceil(np.log2(1e-2 / e.tolerance)) for e in events), 8, 40))
+
+
+def user_events(model, equations, state, new_state, acc, dt, params):
+    """Which user events (guards changing sign, `EquationSystem.add_event`) fired during the
+    step from `state` to `new_state`, and when: each crossing is isolated on the step's
+    motion (bisection to the event's tolerance, then a Newton step, so the time is
+    differentiable). In a step that also resolved an impact, the motion used is the one
+    after the impact. Returns `(fired (n_events,), time (n_events,))`."""
+    from ._assembly import make_instant
+
+    evs = equations.events
+
+    def guards_at(bodies_list, times):
+        out = []
+        for e, bodies, t in zip(evs, bodies_list, times):
+            st = eqx.tree_at(lambda s: (s.bodies, s.t), state, (bodies, t))
+            out.append(jnp.asarray(e.guard(make_instant(model, equations, st, params)), float).reshape(()))
+        return jnp.stack(out)
+
+    n = len(evs)
+    g0 = guards_at([state.bodies] * n, [state.t] * n)
+    g1 = guards_at([new_state.bodies] * n, [new_state.t] * n)
+    d = np.array([e.direction for e in evs])
+    up, down = (g0 < 0) & (g1 >= 0), (g0 > 0) & (g1 <= 0)
+    fired = jnp.where(d > 0, up, jnp.where(d < 0, down, up | down))
+
+    def g(s):  # each guard at its own fraction of the step
+        return guards_at([advance(model, state.bodies, acc, s[k] * dt) for k in range(n)],
+                         [state.t + s[k] * dt for k in range(n)])
+
+    def isolate(_):
+        def bisect(carry, _):
+            lo, hi = carry
+            mid = 0.5 * (lo + hi)
+            same = jnp.sign(g(mid)) == jnp.sign(g0)
+            return (jnp.where(same, mid, lo), jnp.where(same, hi, mid)), None
+
+        (lo, hi), _ = jax.lax.scan(bisect, (jnp.zeros(n), jnp.ones(n)), None, length=_bisections(evs))
+        s = hi
+        val, slope = jax.jvp(g, (s,), (jnp.ones(n),))
+        s = jnp.clip(s - val / jnp.where(jnp.abs(slope) > 1e-300, slope, 1.0), lo, hi)
+        return jnp.where(fired, s, 1.0)
+
+    s = jax.lax.cond(jnp.any(fired), isolate, lambda _: jnp.ones(n), None)
+    return fired, state.t + s * dt

@@ -15,7 +15,7 @@ from ._equations import Equations, empty_equations
 from ._kinematics import BodyState, joint_rows, kinematics
 from ._math import quat_derivative, quat_normalize
 from ._model import Model
-from ._events import contact_step
+from ._events import contact_step, user_events
 from ._integrate import advance
 from ._solve import solve
 from ._state import State
@@ -36,6 +36,8 @@ class StepInfo(eqx.Module):
     touchdown_time: Float[Array, " n_contacts"]
     release: Bool[Array, " n_contacts"]  # a contact that went off in this step
     settled: Bool[Array, ""]  # the active-set passes settled
+    event_fired: Bool[Array, " n_events"]  # user events (`EquationSystem.add_event`)
+    event_time: Float[Array, " n_events"]
 
 
 def accelerations(model: Model, equations: Equations, state: State, params=None, dt=None):
@@ -109,6 +111,10 @@ def step(model: Model, state: State, dt, *, equations: Equations | None = None, 
         ev = dict(touchdown=jnp.zeros(0, bool), touchdown_time=jnp.zeros(0), release=jnp.zeros(0, bool),
                   settled=jnp.asarray(True))
     new = eqx.tree_at(lambda s: (s.bodies, s.t, s.n_steps), state, (bodies, state.t + dt, state.n_steps + 1))
+    if equations.events:
+        fired, times = user_events(model, equations, state, new, sol.acc, dt, params)
+    else:
+        fired, times = jnp.zeros(0, bool), jnp.zeros(0)
     info = StepInfo(
         constraint_error=jnp.max(jnp.abs(joint_error), initial=0.0),
         residual=sol.residual,
@@ -116,6 +122,8 @@ def step(model: Model, state: State, dt, *, equations: Equations | None = None, 
         user=sol.x[lay.user_offset:],
         contact_force=sol.x[lay.contact_offset: lay.user_offset].reshape(k, 3),
         contact_mode=mode,
+        event_fired=fired,
+        event_time=times,
         **ev,
     )
     return new, info
@@ -165,12 +173,14 @@ class Trajectory(eqx.Module):
     touchdown_time: Float[Array, "T n_contacts"]
     release: Bool[Array, "T n_contacts"]
     settled: Bool[Array, " T"]
+    event_fired: Bool[Array, "T n_events"]
+    event_time: Float[Array, "T n_events"]
 
 
 def _record(model, equations, state, info: StepInfo | None):
     inst = make_instant(model, equations, state)
     err = jnp.max(jnp.abs(joint_rows(model, inst.kin)[2]), initial=0.0)
-    nj, k = model.n_joints, model.n_contacts
+    nj, k, ne = model.n_joints, model.n_contacts, len(equations.events)
     rec = dict(
         t=state.t, pos=state.bodies.pos, quat=state.bodies.quat, vel=state.bodies.vel,
         omega=state.bodies.omega, energy=energy(model, state, inst), constraint_error=err,
@@ -179,11 +189,13 @@ def _record(model, equations, state, info: StepInfo | None):
         return rec | dict(
             residual=jnp.asarray(0.0), joint_q=inst.joint_q, joint_wrench=jnp.zeros((nj, 6)),
             contact_force=jnp.zeros((k, 3)), contact_mode=state.contact_mode, touchdown=jnp.zeros(k, bool),
-            touchdown_time=jnp.zeros(k), release=jnp.zeros(k, bool), settled=jnp.asarray(True))
+            touchdown_time=jnp.zeros(k), release=jnp.zeros(k, bool), settled=jnp.asarray(True),
+            event_fired=jnp.zeros(ne, bool), event_time=jnp.zeros(ne))
     return rec | dict(
         residual=info.residual, joint_q=inst.joint_q, joint_wrench=info.joint_wrench,
         contact_force=info.contact_force, contact_mode=info.contact_mode, touchdown=info.touchdown,
-        touchdown_time=info.touchdown_time, release=info.release, settled=info.settled)
+        touchdown_time=info.touchdown_time, release=info.release, settled=info.settled,
+        event_fired=info.event_fired, event_time=info.event_time)
 
 
 @eqx.filter_jit
