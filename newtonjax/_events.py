@@ -82,25 +82,31 @@ def _distances(model, bodies):
     return contact_geometry(model, kinematics(model, bodies)).dist
 
 
-def _isolate(model, bodies, acc, dt, crossing):
-    """Per contact, the fraction s of the step at which its gap reaches zero (1 if none)."""
-    def gap(s):  # per-slot gaps, each at its own s
-        return jax.vmap(lambda sk, k: _distances(model, advance(model, bodies, acc, sk * dt))[k])(s, jnp.arange(model.n_contacts))
-
-    lo, hi = jnp.zeros(model.n_contacts), jnp.ones(model.n_contacts)
+def isolate(g, g0, n, n_bisect, n_newton=1):
+    """Fractions s in [0, 1] of a step at which each of the n functions g(s)_k leaves the
+    sign it had at s = 0: bisection, then Newton steps on g, so that s is a differentiable
+    function of what g depends on (the implicit function theorem at the root)."""
 
     def bisect(carry, _):
         lo, hi = carry
         mid = 0.5 * (lo + hi)
-        below = gap(mid) <= 0.0
-        return (jnp.where(below, lo, mid), jnp.where(below, mid, hi)), None
+        same = jnp.sign(g(mid)) == jnp.sign(g0)
+        return (jnp.where(same, mid, lo), jnp.where(same, hi, mid)), None
 
-    (lo, hi), _ = jax.lax.scan(bisect, (lo, hi), None, length=N_BISECT)
+    (lo, hi), _ = jax.lax.scan(bisect, (jnp.zeros(n), jnp.ones(n)), None, length=n_bisect)
     s = hi
-    for _ in range(N_NEWTON):
-        g, dg = jax.jvp(gap, (s,), (jnp.ones_like(s),))
-        s = jnp.clip(s - g / jnp.where(jnp.abs(dg) > 1e-300, dg, 1.0), lo, hi)
-    return jnp.where(crossing, s, 1.0)
+    for _ in range(n_newton):
+        val, slope = jax.jvp(g, (s,), (jnp.ones(n),))
+        s = jnp.clip(s - val / jnp.where(jnp.abs(slope) > 1e-300, slope, 1.0), lo, hi)
+    return s
+
+
+def _isolate(model, bodies, acc, dt, crossing, g0):
+    """Per contact, the fraction s of the step at which its gap reaches zero (1 if none)."""
+    def gap(s):  # per-slot gaps, each at its own s
+        return jax.vmap(lambda sk, k: _distances(model, advance(model, bodies, acc, sk * dt))[k])(s, jnp.arange(model.n_contacts))
+
+    return jnp.where(crossing, isolate(gap, g0, model.n_contacts, N_BISECT, N_NEWTON), 1.0)
 
 
 def contact_step(model, equations, state, params, dt):
@@ -122,7 +128,7 @@ def contact_step(model, equations, state, params, dt):
         return end, mode, sdir, sol, jnp.zeros(model.n_contacts, bool), jnp.ones(model.n_contacts), settled
 
     def event(_):
-        s = jnp.where(immediate, 0.0, _isolate(model, b0, sol.acc, dt, crossing))
+        s = jnp.where(immediate, 0.0, _isolate(model, b0, sol.acc, dt, crossing, g0))
         s_star = jnp.min(jnp.where(crossing | immediate, s, 1.0))
         mid = advance(model, b0, sol.acc, s_star * dt)
         st_mid = eqx.tree_at(lambda st: (st.bodies, st.t), state, (mid, state.t + s_star * dt))
@@ -204,18 +210,8 @@ def user_events(model, equations, state, new_state, acc, dt, params):
         return guards_at([advance(model, state.bodies, acc, s[k] * dt) for k in range(n)],
                          [state.t + s[k] * dt for k in range(n)])
 
-    def isolate(_):
-        def bisect(carry, _):
-            lo, hi = carry
-            mid = 0.5 * (lo + hi)
-            same = jnp.sign(g(mid)) == jnp.sign(g0)
-            return (jnp.where(same, mid, lo), jnp.where(same, hi, mid)), None
+    def when(_):
+        return jnp.where(fired, isolate(g, g0, n, _bisections(evs)), 1.0)
 
-        (lo, hi), _ = jax.lax.scan(bisect, (jnp.zeros(n), jnp.ones(n)), None, length=_bisections(evs))
-        s = hi
-        val, slope = jax.jvp(g, (s,), (jnp.ones(n),))
-        s = jnp.clip(s - val / jnp.where(jnp.abs(slope) > 1e-300, slope, 1.0), lo, hi)
-        return jnp.where(fired, s, 1.0)
-
-    s = jax.lax.cond(jnp.any(fired), isolate, lambda _: jnp.ones(n), None)
+    s = jax.lax.cond(jnp.any(fired), when, lambda _: jnp.ones(n), None)
     return fired, state.t + s * dt
