@@ -55,6 +55,7 @@ from ._spec import (  # noqa: E402
     ModelSpec as ModelSpec,
     ShapeSpec as ShapeSpec,
     SpringSpec as SpringSpec,
+    TerrainSpec as TerrainSpec,
 )
 from ._state import (  # noqa: E402
     State as State,
