@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._custom_types import Array, Float
-from ._kinematics import Kinematics
+from ._kinematics import Kinematics, point_velocity
 from ._math import skew
 from ._terrain import body_pair_distance, combine_surface, terrain_distance
 
@@ -93,7 +93,7 @@ def contact_geometry(model, kin: Kinematics) -> ContactGeom:
     dist, normal, mu, e, pa, pb = cat(dist), cat(normal), cat(mu), cat(e), cat(point_a), cat(point_b)
     a, b = (np.array(x, dtype=int) for x in model.contact_bodies)
     arm, arm_b = pa - kin.pos[a], pb - kin.pos[b]
-    vel = (kin.vel[a] + jnp.cross(kin.omega[a], arm)) - (kin.vel[b] + jnp.cross(kin.omega[b], arm_b))
+    vel = point_velocity(kin, a, arm) - point_velocity(kin, b, arm_b)
     t1, t2 = _tangents(normal)
     return ContactGeom(pa, arm, arm_b, dist, normal, t1, t2, vel, mu, e)
 

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._assembly import assemble
+from ._assembly import assemble, make_instant
 from ._contact import EDGE_FAR, OFF, SPEED_TOL, STICK, TOUCH_TOL, contact_geometry, point_velocity_after, update_modes
 from ._integrate import advance
 from ._kinematics import BodyState, kinematics
@@ -41,15 +41,18 @@ def _contact_forces(model, layout, x):
 def solve_contacts(model, equations, state, params, dt, *, impulse=False, vn_target=None):
     """Solve with active-set passes over the contact modes.
 
-    **Returns:** `(sol, geom, mode, sdir, settled)`: the solution with the modes it was
-    solved under, the contact geometry, the modes for the next step, the sliding
-    directions, and whether the last pass changed nothing.
+    **Returns:** `(sol, inst, geom, mode, sdir, settled)`: the solution with the modes it
+    was solved under, the instant's kinematics, the contact geometry, the modes for the
+    next step, the sliding directions, and whether the last pass changed nothing.
     """
     layout = equations.layout
 
+    # The kinematics do not depend on the modes: computed once for every pass.
+    inst = make_instant(model, equations, state, params)
+
     def run(mode, sdir, engage=True):
         st = eqx.tree_at(lambda s: (s.contact_mode, s.contact_dir), state, (mode, sdir))
-        system = assemble(model, equations, st, params, dt=dt, impulse=impulse, vn_target=vn_target)
+        system = assemble(model, equations, st, params, inst=inst, dt=dt, impulse=impulse, vn_target=vn_target)
         sol = solve(model, equations, system)
         h = 1.0 if impulse else dt
         v_after = point_velocity_after(system.geom, sol.acc, h, model)
@@ -58,7 +61,7 @@ def solve_contacts(model, equations, state, params, dt, *, impulse=False, vn_tar
 
     # Every pass is one traced solve inside the scan (compile time is paid once); passes
     # after the modes settle are skipped by the cond. The first pass always runs.
-    geom = contact_geometry(model, kinematics(model, state.bodies))
+    geom = contact_geometry(model, inst.kin)
     blank = Solution(x=jnp.zeros(layout.n_x), acc=jnp.zeros((model.n_bodies, 6)), residual=jnp.asarray(0.0))
 
     def one_pass(carry, i):
@@ -75,7 +78,7 @@ def solve_contacts(model, equations, state, params, dt, *, impulse=False, vn_tar
     init = (blank, state.contact_mode, state.contact_mode, state.contact_dir, jnp.asarray(False))
     (sol, mode, nxt, nsdir, _), _ = jax.lax.scan(one_pass, init, jnp.arange(N_PASSES))
     settled = jnp.all(nxt == mode)
-    return sol, geom, jnp.where(settled, mode, nxt), nsdir, settled
+    return sol, inst, geom, jnp.where(settled, mode, nxt), nsdir, settled
 
 
 def _distances(model, bodies):
@@ -110,8 +113,9 @@ def _isolate(model, bodies, acc, dt, crossing, g0):
 
 
 def contact_step(model, equations, state, params, dt):
-    """One semi-implicit Euler step with contact. Returns (bodies, mode, sdir, sol, events)."""
-    sol, geom0, mode, sdir, settled = solve_contacts(model, equations, state, params, dt)
+    """One semi-implicit Euler step with contact. Returns (bodies, mode, sdir, sol, inst, events),
+    `inst` the kinematics at the start of the step."""
+    sol, inst0, geom0, mode, sdir, settled = solve_contacts(model, equations, state, params, dt)
     b0 = state.bodies
     end = advance(model, b0, sol.acc, dt)
     g0 = geom0.dist
@@ -139,7 +143,7 @@ def contact_step(model, equations, state, params, dt):
         impact_mode = jnp.where(hits, STICK, state.contact_mode)
         vn_target = jnp.where(hits, -geom.e * vn, 0.0)  # contacts already on stay on
         st_imp = eqx.tree_at(lambda st: st.contact_mode, st_mid, impact_mode)
-        isol, _, imode, isdir, _ = solve_contacts(model, equations, st_imp, params, dt, impulse=True, vn_target=vn_target)
+        isol, _, _, imode, isdir, _ = solve_contacts(model, equations, st_imp, params, dt, impulse=True, vn_target=vn_target)
         dv = isol.acc
         after = BodyState(mid.pos, mid.quat, mid.vel + dv[:, :3], mid.omega + dv[:, 3:])
         bounce = hits & (geom.e * jnp.abs(vn) > BOUNCE_SPEED)
@@ -147,14 +151,14 @@ def contact_step(model, equations, state, params, dt):
         h = jnp.maximum((1.0 - s_star) * dt, 1e-6 * dt)
         st_after = eqx.tree_at(lambda st: (st.bodies, st.t, st.contact_mode, st.contact_dir),
                                st_mid, (after, st_mid.t, post_mode, isdir))
-        rsol, _, rmode, rsdir, rsettled = solve_contacts(model, equations, st_after, params, h)
+        rsol, _, _, rmode, rsdir, rsettled = solve_contacts(model, equations, st_after, params, h)
         final = advance(model, after, rsol.acc, h)
         return final, rmode, rsdir, rsol, hits, jnp.where(hits, s_star, 1.0), rsettled
 
     bodies, mode, sdir, sol, touchdown, frac, settled = jax.lax.cond(any_event, event, no_event, None)
     released = (state.contact_mode != OFF) & (mode == OFF)
     events = dict(touchdown=touchdown, touchdown_time=state.t + frac * dt, release=released, settled=settled)
-    return bodies, mode, sdir, sol, events
+    return bodies, mode, sdir, sol, inst0, events
 
 
 def event_log(model, traj, equations=None) -> list[dict]:
@@ -188,8 +192,6 @@ def user_events(model, equations, state, new_state, acc, dt, params):
     motion (bisection to the event's tolerance, then a Newton step, so the time is
     differentiable). In a step that also resolved an impact, the motion used is the one
     after the impact. Returns `(fired (n_events,), time (n_events,))`."""
-    from ._assembly import make_instant
-
     evs = equations.events
 
     def guards_at(bodies_list, times):

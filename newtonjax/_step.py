@@ -12,7 +12,7 @@ import numpy as np
 from ._assembly import assemble, make_instant
 from ._custom_types import Array, Bool, Float, Int
 from ._equations import Equations, empty_equations
-from ._kinematics import BodyState, joint_rows, kinematics
+from ._kinematics import BodyState, joint_rows
 from ._math import quat_derivative, quat_normalize
 from ._model import Model
 from ._events import contact_step, user_events
@@ -100,8 +100,8 @@ def step(model: Model, state: State, dt, *, equations: Equations | None = None, 
         if integrator != "euler":
             raise ValueError(f"model '{model.name}' has contact: it needs the 'euler' integrator "
                              f"(contacts are velocity-level hinges), not {integrator!r}")
-        joint_error = joint_rows(model, kinematics(model, state.bodies))[2]
-        bodies, mode, sdir, sol, ev = contact_step(model, equations, state, params, dt)
+        bodies, mode, sdir, sol, inst, ev = contact_step(model, equations, state, params, dt)
+        joint_error = joint_rows(model, inst.kin)[2]
         state = eqx.tree_at(lambda s: (s.contact_mode, s.contact_dir), state, (mode, sdir))
     else:
         advance = _euler if integrator == "euler" else _rk4
