@@ -94,8 +94,12 @@ def assemble(model: Model, equations: Equations, state: State, params=None, inst
         A_parts.append(Ac)
         b_parts.append(bc)
         act_parts.append(jnp.ones(bc.shape[0], bool))
+    loose_parts = []
     for i, slot in enumerate(equations.slots):
         J, rhs = slot.build(inst, state.slot_data[i])
+        if equations.is_loose(i):
+            loose_parts.append((J, rhs, jnp.where(state.slot_active[i], state.slot_weight[i], 0.0)))
+            continue
         A_parts.append(J)
         b_parts.append(rhs)
         act_parts.append(jnp.broadcast_to(state.slot_active[i] & (not impulse), rhs.shape))
@@ -111,13 +115,17 @@ def assemble(model: Model, equations: Equations, state: State, params=None, inst
             pinned = pinned.at[free].set(~state.actuated)
             pinned_value = pinned_value.at[free].set(jnp.where(state.actuated, 0.0, _passive_law(model, inst)))
 
-    if equations.costs and not impulse:
+    if (equations.costs or loose_parts) and not impulse:
         Ls, ts, ws = [], [], []
         for i, c in enumerate(equations.costs):
             L, t = c.build(inst)
             Ls.append(L)
             ts.append(t)
             ws.append(jnp.broadcast_to(state.cost_weight[i], t.shape))
+        for L, t, w in loose_parts:
+            Ls.append(L)
+            ts.append(t)
+            ws.append(jnp.broadcast_to(w, t.shape))
         L, t, w = jnp.concatenate(Ls), jnp.concatenate(ts), jnp.concatenate(ws)
     else:
         L, t, w = jnp.zeros((0, n_x)), jnp.zeros((0,)), jnp.zeros((0,))

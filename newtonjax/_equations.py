@@ -162,6 +162,12 @@ class Equations(eqx.Module):
     costs: tuple[CostTerm, ...]
     force_regularization: float = eqx.field(static=True, default=1e-12)
     events: tuple[Event, ...] = ()
+    # Per slot: None for a hard equation (rows of A), or the initial weight of a "loose"
+    # one, whose rows are weighted terms of Q instead (the paper's Discussion).
+    loose: tuple[float | None, ...] = eqx.field(static=True, default=())
+
+    def is_loose(self, i: int) -> bool:
+        return i < len(self.loose) and self.loose[i] is not None
 
     @property
     def slot_names(self) -> tuple[str, ...]:
@@ -199,6 +205,7 @@ class EquationSystem:
         self.force_regularization = force_regularization
         self._unknowns: list[tuple[str, int]] = []
         self._slots: list[Equation] = []
+        self._loose: list[float | None] = []
         self._costs: list[CostTerm] = []
         self._events: list[Event] = []
 
@@ -214,10 +221,15 @@ class EquationSystem:
         self._unknowns.append((name, int(dim)))
         return self
 
-    def add_slot(self, eq: Equation) -> "EquationSystem":
+    def add_slot(self, eq: Equation, *, loose: float | None = None) -> "EquationSystem":
+        """Add a named equation slot. With `loose=w` its rows are not hard: they enter Q
+        as `w |J x - rhs|^2` (a "loose constraint"); the weight can change at run time."""
         if eq.name in (s.name for s in self._slots):
             raise ValueError(f"an equation named '{eq.name}' already exists")
+        if loose is not None and not loose >= 0:
+            raise ValueError(f"equation '{eq.name}': a loose weight must be >= 0, not {loose!r}")
         self._slots.append(eq)
+        self._loose.append(None if loose is None else float(loose))
         return self
 
     def add_equation(self, name: str, terms, rhs: Callable | None = None) -> "EquationSystem":
@@ -229,10 +241,10 @@ class EquationSystem:
         return self.add_slot(LinearEquation(name, ((1.0, quantity),), fn))
 
     def add_pd(self, name: str, quantity: Quantity, target=None, horizon: float = 1.0,
-               settle: str = "figure3") -> "EquationSystem":
-        """A Figure 3 PD equation on a quantity (see `PDEquation`)."""
+               settle: str = "figure3", loose: float | None = None) -> "EquationSystem":
+        """A Figure 3 PD equation on a quantity (see `PDEquation`); `loose` as for `add_slot`."""
         tgt = None if target is None else tuple(float(v) for v in np.ravel(target))
-        return self.add_slot(PDEquation(name, quantity, tgt, float(horizon), settle))
+        return self.add_slot(PDEquation(name, quantity, tgt, float(horizon), settle), loose=loose)
 
     def add_quadratic(self, name: str, quantity: Quantity, weight: float = 1.0,
                       target: Callable | None = None) -> "EquationSystem":
@@ -271,7 +283,8 @@ class EquationSystem:
                 c.quantity.check(self.model, layout)
             except ValueError as e:
                 raise ValueError(f"cost term '{c.name}': {e}") from None
-        return Equations(layout, tuple(self._slots), tuple(self._costs), self.force_regularization, tuple(self._events))
+        return Equations(layout, tuple(self._slots), tuple(self._costs), self.force_regularization,
+                         tuple(self._events), tuple(self._loose))
 
 
 def empty_equations(model: Model) -> Equations:

@@ -112,9 +112,19 @@ def _isolate(model, bodies, acc, dt, crossing, g0):
     return jnp.where(crossing, isolate(gap, g0, model.n_contacts, N_BISECT, N_NEWTON), 1.0)
 
 
-def contact_step(model, equations, state, params, dt):
-    """One semi-implicit Euler step with contact. Returns (bodies, mode, sdir, sol, inst, events),
-    `inst` the kinematics at the start of the step."""
+def _control_part(state):
+    return (state.actuated, state.slot_active, state.slot_data, state.cost_weight, state.slot_weight, state.control)
+
+
+def contact_step(model, equations, state, params, dt, on_impact=None):
+    """One semi-implicit Euler step with contact. Returns (bodies, mode, sdir, sol, inst, events,
+    control), `inst` the kinematics at the start of the step, `control` the switchable part of
+    the state the step ended with (`_control_part`).
+
+    `on_impact(state, hits) -> state`, if given, runs at the isolated time of a touch-down,
+    right after the impact (`hits`: the contacts that struck); what it switches (equations,
+    the control state) governs the rest of the step. It must keep the state's structure.
+    """
     sol, inst0, geom0, mode, sdir, settled = solve_contacts(model, equations, state, params, dt)
     b0 = state.bodies
     end = advance(model, b0, sol.acc, dt)
@@ -129,7 +139,8 @@ def contact_step(model, equations, state, params, dt):
     any_event = jnp.any(crossing | immediate)
 
     def no_event(_):
-        return end, mode, sdir, sol, jnp.zeros(model.n_contacts, bool), jnp.ones(model.n_contacts), settled
+        return (end, mode, sdir, sol, jnp.zeros(model.n_contacts, bool), jnp.ones(model.n_contacts), settled,
+                _control_part(state))
 
     def event(_):
         s = jnp.where(immediate, 0.0, _isolate(model, b0, sol.acc, dt, crossing, g0))
@@ -151,14 +162,16 @@ def contact_step(model, equations, state, params, dt):
         h = jnp.maximum((1.0 - s_star) * dt, 1e-6 * dt)
         st_after = eqx.tree_at(lambda st: (st.bodies, st.t, st.contact_mode, st.contact_dir),
                                st_mid, (after, st_mid.t, post_mode, isdir))
+        if on_impact is not None:
+            st_after = on_impact(st_after, hits)
         rsol, _, _, rmode, rsdir, rsettled = solve_contacts(model, equations, st_after, params, h)
         final = advance(model, after, rsol.acc, h)
-        return final, rmode, rsdir, rsol, hits, jnp.where(hits, s_star, 1.0), rsettled
+        return final, rmode, rsdir, rsol, hits, jnp.where(hits, s_star, 1.0), rsettled, _control_part(st_after)
 
-    bodies, mode, sdir, sol, touchdown, frac, settled = jax.lax.cond(any_event, event, no_event, None)
+    bodies, mode, sdir, sol, touchdown, frac, settled, control = jax.lax.cond(any_event, event, no_event, None)
     released = (state.contact_mode != OFF) & (mode == OFF)
     events = dict(touchdown=touchdown, touchdown_time=state.t + frac * dt, release=released, settled=settled)
-    return bodies, mode, sdir, sol, inst0, events
+    return bodies, mode, sdir, sol, inst0, events, control
 
 
 def event_log(model, traj, equations=None) -> list[dict]:

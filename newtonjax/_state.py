@@ -21,6 +21,9 @@ class State(eqx.Module):
       it is left to the equations (True) or follows the passive spring-damper law (False).
     - `slot_active`, `slot_data`: which named equations are on, and their data.
     - `cost_weight`: the weight of each cost term of Q (0 switches a term off).
+    - `slot_weight`: the weight of each loose equation slot (ignored for hard ones).
+    - `control`: the state of a control algorithm (machine states, role binding...), a
+      pytree the simulator carries without reading (`controllers`); `()` when none.
     - `contact_mode`, `contact_dir`: each contact slot's mode and sliding direction.
     """
 
@@ -33,6 +36,8 @@ class State(eqx.Module):
     n_steps: Int[Array, ""]
     contact_mode: Int[Array, " n_contacts"]  # OFF 0, STICK 1, SLIDE 2 (see `_contact`)
     contact_dir: Float[Array, "n_contacts 3"]  # sliding direction of SLIDE contacts
+    slot_weight: Float[Array, " n_slots"] = None
+    control: object = ()
 
 
 def init_state(model: Model, equations: Equations | None = None, *, active: Iterable[str] = (),
@@ -71,6 +76,8 @@ def init_state(model: Model, equations: Equations | None = None, *, active: Iter
         n_steps=jnp.zeros((), jnp.int32),
         contact_mode=jnp.zeros(model.n_contacts, jnp.int32),
         contact_dir=jnp.zeros((model.n_contacts, 3)),
+        slot_weight=jnp.asarray(np.array([0.0 if w is None else w for w in
+                                          (eqs.loose or (None,) * len(eqs.slots))], float)),
     )
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 
 import equinox as eqx
@@ -78,7 +79,7 @@ def _rk4(model, equations, state, params, dt):
 
 
 def step(model: Model, state: State, dt, *, equations: Equations | None = None, params=None,
-         integrator: str = "euler") -> tuple[State, StepInfo]:
+         integrator: str = "euler", on_impact: Callable | None = None) -> tuple[State, StepInfo]:
     """Advance the state by one step of `dt`.
 
     **Arguments:**
@@ -87,6 +88,9 @@ def step(model: Model, state: State, dt, *, equations: Equations | None = None, 
     - `equations`: the equation table (default: none, physics alone).
     - `params`: a pytree handed to equation callbacks (`inst.params`).
     - `integrator`: "euler" (semi-implicit, default) or "rk4".
+    - `on_impact`: optional `on_impact(state, hits) -> state` run at the isolated time of a
+      touch-down, after the impact, before the rest of the step (how a control algorithm acts
+      at the event time); it must keep the state's structure.
 
     **Returns:** `(new_state, StepInfo)`. Jit it with `equinox.filter_jit`, or use `rollout`.
     """
@@ -100,9 +104,11 @@ def step(model: Model, state: State, dt, *, equations: Equations | None = None, 
         if integrator != "euler":
             raise ValueError(f"model '{model.name}' has contact: it needs the 'euler' integrator "
                              f"(contacts are velocity-level hinges), not {integrator!r}")
-        bodies, mode, sdir, sol, inst, ev = contact_step(model, equations, state, params, dt)
+        bodies, mode, sdir, sol, inst, ev, ctrl = contact_step(model, equations, state, params, dt, on_impact)
         joint_error = joint_rows(model, inst.kin)[2]
-        state = eqx.tree_at(lambda s: (s.contact_mode, s.contact_dir), state, (mode, sdir))
+        act, active, data, cw, sw, control = ctrl
+        state = dataclasses.replace(state, contact_mode=mode, contact_dir=sdir, actuated=act, slot_active=active,
+                                    slot_data=data, cost_weight=cw, slot_weight=sw, control=control)
     else:
         advance = _euler if integrator == "euler" else _rk4
         bodies, sol, system = advance(model, equations, state, params, dt)

@@ -15,8 +15,8 @@ from newtonjax.models import example_path, list_examples
 
 from helpers import assert_specs_equal, joint_velocity_residual, rotation_matrix
 
-EXAMPLES = ["bouncing_ball", "chain5", "double_pendulum", "four_bar", "incline", "pendulum",
-            "resting_box", "spinning_box", "stairs", "table_push", "tree9", "two_balls"]
+EXAMPLES = ["biped", "biped_stairs", "bouncing_ball", "chain5", "double_pendulum", "four_bar", "incline",
+            "pendulum", "planar_arm", "resting_box", "spinning_box", "stairs", "table_push", "tree9", "two_balls"]
 
 # The issue's example of the format, read as text to load it from a string.
 ISSUE_SNIPPET = (pathlib.Path(__file__).parent / "data/issue_double_pendulum.toml").read_text()
