@@ -33,6 +33,7 @@ from ._algorithm import (
     call as call,
     event as event,
     hits_ground as hits_ground,
+    hold_contacts as hold_contacts,
     in_state as in_state,
     leaves_ground as leaves_ground,
     new_unknown as new_unknown,

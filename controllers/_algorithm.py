@@ -36,6 +36,8 @@ import numpy as np
 
 from newtonjax import Equation, EquationSystem, LinearEquation, Model, PDEquation, Quantity, Unknown
 from newtonjax._assembly import make_instant
+from newtonjax._contact import OFF, STICK, TOUCH_TOL, contact_geometry
+from newtonjax._kinematics import kinematics
 from newtonjax._state import init_state as _core_init_state
 from newtonjax._step import Trajectory, _record, step as _core_step
 
@@ -294,6 +296,14 @@ def set_roles(index: int) -> Action:
 def set_var(name: str, value) -> Action:
     """Set an algorithm variable (a constant or `fn(ctx)`, e.g. a count of events)."""
     return Action("set_var", name, None, (("value", value),))
+
+
+def hold_contacts(*bodies) -> Action:
+    """Let the controller HOLD the contacts of these bodies (names, '{role}' templates or
+    functions of the roles; see `newtonjax._contact`): while one point of a foot pushes,
+    the torques keep its other points down with zero force rather than let them pull.
+    Contacts of other bodies are not held (a swing foot lifts freely)."""
+    return Action("hold", ",".join(map(str, bodies)), bodies)
 
 
 def call(fn: Callable) -> Action:
@@ -614,6 +624,11 @@ class Program:
             eq = self._slot_equations[k]
             init = eq.init_data(self.model, lay)
             for key, value in a.data:
+                if key == "weight" and "weight" not in init:
+                    if not self.equations.is_loose(k):
+                        raise ValueError(f"machine '{m.name}', {tr.src} -> {tr.dst}: equation '{a.name}' is not loose; "
+                                         "only a loose equation takes a weight")
+                    continue
                 if key not in init:
                     raise ValueError(f"machine '{m.name}', {tr.src} -> {tr.dst}: equation '{a.name}' has no data '{key}'; "
                                      f"it has {sorted(init)}")
@@ -643,6 +658,9 @@ class Program:
             fired=jnp.zeros(len(self.equations.events), bool),
             transitions=jnp.zeros((), jnp.int32),
         )
+        if model.n_contacts:  # points resting on the terrain at t = 0 start in contact
+            geom = contact_geometry(model, kinematics(model, st.bodies))
+            st = dataclasses.replace(st, contact_mode=jnp.where(geom.dist <= TOUCH_TOL, STICK, OFF).astype(jnp.int32))
         return self._sync(dataclasses.replace(st, control=ctrl))
 
     def _sync(self, state):
@@ -678,6 +696,9 @@ class Program:
                     continue
                 new = dict(old)
                 for key, value in action.data:
+                    if key == "weight" and "weight" not in old:  # a loose equation's weight
+                        weight = weight.at[s].set(jnp.where(fire, jnp.asarray(_value(value, ctx), float), weight[s]))
+                        continue
                     v = jnp.asarray(_value(value, ctx), float)
                     try:
                         new[key] = jnp.broadcast_to(v, jnp.shape(old[key]))
@@ -710,6 +731,15 @@ class Program:
             j = self._var_index(action.name)
             v = jnp.asarray(_value(action.data[0][1], ctx_for(None)), float)
             c = dataclasses.replace(c, vars=c.vars.at[j].set(jnp.where(fire, v, c.vars[j])))
+        elif action.kind == "hold":
+            masks = []
+            for r in self.bindings:
+                m = np.zeros(self.model.n_contacts, bool)
+                for b in action.spec:
+                    m[_contacts_of(self.model, _body_of(b, r))] = True
+                masks.append(m)
+            mask = jnp.asarray(np.stack(masks))[c.binding]
+            state = dataclasses.replace(state, contact_hold=jnp.where(fire, mask, state.contact_hold))
         elif action.kind == "call":
             new = action.spec(ctx_for(None))
             return jax.tree.map(lambda a, b: jnp.where(fire, a, b), new, state)

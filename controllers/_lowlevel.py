@@ -97,6 +97,55 @@ class _WithValue(Equation):
             raise ValueError(f"value has {len(self.value)} entries, its quantity has {self.n_rows(model, layout)} rows")
 
 
+class Components(Quantity):
+    """Some components of another quantity (e.g. the COM's horizontal ones: `(0, 1)`)."""
+
+    quantity: Quantity
+    index: tuple[int, ...] = eqx.field(static=True)
+
+    def dim_for(self, model, layout):
+        return len(self.index)
+
+    def value(self, inst):
+        return self.quantity.value(inst)[np.asarray(self.index)]
+
+    def rate(self, inst):
+        return self.quantity.rate(inst)[np.asarray(self.index)]
+
+    def accel(self, inst):
+        J, b = self.quantity.accel(inst)
+        i = np.asarray(self.index)
+        return J[i], b[i]
+
+    def check(self, model, layout):
+        self.quantity.check(model, layout)
+        d = quantity_dim(self.quantity, model, layout)
+        if not all(0 <= k < d for k in self.index):
+            raise ValueError(f"components {self.index} of a quantity with {d}")
+
+    @property
+    def dim(self):
+        return len(self.index)
+
+
+class ContactForces(Quantity):
+    """All contact forces (3 per slot, world axes): a small weight on them in Q picks the
+    least internal force between the feet where the equations leave it open."""
+
+    def dim_for(self, model, layout):
+        return 3 * layout.n_contacts
+
+    def accel(self, inst):
+        lay = inst.layout
+        n = 3 * lay.n_contacts
+        J = jnp.zeros((n, lay.n_x)).at[:, lay.contact_offset: lay.contact_offset + n].set(jnp.eye(n))
+        return J, jnp.zeros(n)
+
+    def check(self, model, layout):
+        if layout.n_contacts == 0:
+            raise ValueError("the model has no contact slots")
+
+
 @dataclasses.dataclass(frozen=True)
 class Loose:
     """An equation used as a weighted term of Q instead of hard rows (the paper's
@@ -161,6 +210,9 @@ class QuinticEquation(Equation):
     margin: float = eqx.field(static=True, default=0.03)
     reach: float = eqx.field(static=True, default=0.0)
     up: int = eqx.field(static=True, default=2)
+    # Optional `target_fn(inst) -> (3,)`: the target re-planned every step (foot placement
+    # from the state), replacing the data `target`; the path keeps its start and timing.
+    target_fn: object = eqx.field(static=True, default=None)
 
     def n_rows(self, model, layout):
         return 3
@@ -187,6 +239,8 @@ class QuinticEquation(Equation):
     def start(self, inst, data):
         """Capture the start of the path when the equation is switched on; choose the lift."""
         data = {**data, "t0": inst.t, "p0": self.point.value(inst), "v0": self.point.rate(inst)}
+        if self.target_fn is not None:
+            data = {**data, "target": jnp.asarray(self.target_fn(inst), float)}
         if not self.clear:
             return data
         s = jnp.linspace(0.02, 0.98, 49)
@@ -202,13 +256,17 @@ class QuinticEquation(Equation):
         return {**data, "lift": need}
 
     def reference(self, data, t):
-        """The path's position, velocity and acceleration at time t."""
+        """The path's position, velocity and acceleration at time t; after `duration` the
+        point goes on from the target at `target_vel` (a foot keeps reaching for the ground)."""
         s = jnp.clip((t - data["t0"]) / data["duration"], 0.0, 1.0)
         pos, vel, acc = self._path(data, s)
-        done = (t - data["t0"]) >= data["duration"]
-        return pos, jnp.where(done, data["target_vel"], vel), jnp.where(done, 0.0, acc)
+        late = jnp.maximum(t - data["t0"] - data["duration"], 0.0)
+        done = late > 0
+        return pos + late * data["target_vel"], jnp.where(done, data["target_vel"], vel), jnp.where(done, 0.0, acc)
 
     def build(self, inst, data):
+        if self.target_fn is not None:
+            data = {**data, "target": jnp.asarray(self.target_fn(inst), float)}
         pos, vel, acc = self.reference(data, inst.t)
         tau = data["tracking"]
         J, b = self.point.accel(inst)
@@ -216,17 +274,20 @@ class QuinticEquation(Equation):
         return J, rhs - b
 
 
-def move_to_target(name: str, point: Quantity, *, clear=(), margin: float = 0.03, reach: float = 0.0) -> QuinticEquation:
+def move_to_target(name: str, point: Quantity, *, clear=(), margin: float = 0.03, reach: float = 0.0,
+                   target_fn=None) -> QuinticEquation:
     """The paper's `move-to-target` by quintic interpolation (see `QuinticEquation`).
 
     Data set when it is switched on: `target` (3,), `target_vel` (3,), `duration` (s),
-    `tracking` (s, the horizon of the correction toward the path). `clear`: boxes as
+    `tracking` (s, the horizon of the correction toward the path), `lift` (m, a vertical
+    lift of the path's middle; chosen for you with `clear`). `clear`: boxes as
     `(center, size)` pairs (or `TerrainSpec` boxes) the path must pass above.
+    `target_fn(inst)`: re-plan the target every step instead (see `QuinticEquation`).
     """
     boxes = tuple((tuple(map(float, np.ravel(getattr(b, "center", b[0] if isinstance(b, tuple) else None)))),
                    tuple(map(float, np.ravel(getattr(b, "size", b[1] if isinstance(b, tuple) else None)))))
                   for b in clear)
-    return QuinticEquation(name, point, boxes, float(margin), float(reach))
+    return QuinticEquation(name, point, boxes, float(margin), float(reach), 2, target_fn)
 
 
 def _tuple(target):

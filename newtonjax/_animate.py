@@ -34,7 +34,7 @@ MARKER_RADIUS = 0.03
 LIGHT = np.array([-0.35, -0.55, 1.0]) / np.linalg.norm([-0.35, -0.55, 1.0])
 AMBIENT = 0.45
 TERRAIN_COLOR = np.array([0.72, 0.66, 0.56])
-GROUND_COLORS = np.array([[0.86, 0.87, 0.88, 1.0], [0.95, 0.95, 0.96, 1.0]])
+GROUND_COLORS = np.array([[0.78, 0.80, 0.82, 1.0], [0.90, 0.91, 0.92, 1.0]])
 SIDE_COLORS = {"left": "#1f77b4", "right": "#d62728"}
 OTHER_COLORS = ("#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#17becf", "#bcbd22", "#e377c2", "#7f7f7f")
 VIDEO_SUFFIXES = (".gif", ".mp4")
@@ -85,9 +85,9 @@ def frame_indices(t, fps: float = 25, speed: float = 1.0, seconds: float | None 
     step = speed / fps
     n = math.floor((end - t[0]) / step + 1e-9) + 1
     times = t[0] + step * np.arange(n)
-    i = np.clip(np.searchsorted(t, times), 1, max(len(t) - 1, 1))
     if len(t) == 1:
         return np.zeros(n, int), times
+    i = np.clip(np.searchsorted(t, times), 1, len(t) - 1)
     nearer_left = np.abs(times - t[i - 1]) <= np.abs(t[i] - times)
     return np.where(nearer_left, i - 1, i), times
 
@@ -170,12 +170,20 @@ def _shade(base_rgb, normals):
     return np.concatenate([rgb, np.ones((len(rgb), 1))], axis=1)
 
 
-def _body_color(name: str, k: int) -> str:
+def _side(name: str) -> tuple[str, str]:
+    """`("left" | "right" | "", rest)`: the side a body or joint name starts with
+    ("left..."/"l_...", "right..."/"r_...") and the name without it."""
     lower = name.lower()
-    for side, color in SIDE_COLORS.items():
-        if lower.startswith((side, side[0] + "_")):
-            return color
-    return OTHER_COLORS[k % len(OTHER_COLORS)]
+    for side in SIDE_COLORS:
+        for prefix in (side, side[0] + "_"):
+            if lower.startswith(prefix):
+                return side, name[len(prefix):].lstrip("_")
+    return "", name
+
+
+def _body_color(name: str, k: int) -> str:
+    side = _side(name)[0]
+    return SIDE_COLORS[side] if side else OTHER_COLORS[k % len(OTHER_COLORS)]
 
 
 def _nice_tile(length: float) -> float:
@@ -215,14 +223,15 @@ def _plane_tiles(normal, offset, center, half, tile):
 # --- the animation ---
 
 class _FrameWriter(animation.PillowWriter):
-    """PillowWriter that keeps each frame as an adaptive-palette image (a third of the
-    memory of RGB, and the conversion GIF needs anyway, done as frames come)."""
+    """PillowWriter that keeps each frame as a palette image: a third of the memory of
+    RGB, and the conversion GIF needs anyway, done as frames come with the fast octree
+    quantizer (Pillow's default median cut takes most of a frame's time)."""
 
     def grab_frame(self, **savefig_kwargs):
         super().grab_frame(**savefig_kwargs)
         frame = self._frames[-1]
         if frame.mode == "RGB":
-            self._frames[-1] = frame.convert("P", palette=Image.Palette.ADAPTIVE, colors=256)
+            self._frames[-1] = frame.quantize(256, method=Image.Quantize.FASTOCTREE, dither=Image.Dither.NONE)
 
 
 class _Scene:
@@ -231,14 +240,14 @@ class _Scene:
     def __init__(self, model: Model, pos, quat, frames, *, follow, extent, view, size, dpi, title, window=1):
         from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
-        self.model, self.pos, self.quat = model, pos, quat
+        self.pos, self.quat = pos, quat
         quads = [shape_quads(s) for s in model.shapes]
         self.local = np.concatenate(quads)
         self.owner = np.concatenate([np.full(len(q), i) for i, q in enumerate(quads)])
         self.local_normals = _normals(self.local)
         colors = [matplotlib.colors.to_rgb(_body_color(n, k)) for k, n in enumerate(model.body_names)]
         self.base = np.array(colors)[self.owner]
-        for b, (shape, q) in enumerate(zip(model.shapes, quads)):
+        for b, shape in enumerate(model.shapes):
             if shape is not None and shape.kind == "sphere":  # octants, so that spin shows
                 faces = self.owner == b
                 c = self.local[faces, :3].mean(axis=1)
@@ -403,7 +412,8 @@ def animate(model: Model, traj, path, *, fps: float = 25, follow: bool = True, s
     - `progress`: `progress(i, n)` called after frame i of n is drawn.
     - `force`: overwrite an existing file (otherwise `OutputExistsError`).
     - `view`: `(elevation, azimuth)` of the camera in degrees (orthographic).
-    - `extent`: side of the view cube in metres (default: from the figure's size, 2 to 8).
+    - `extent`: side of the view cube in metres (default: following, from the figure's
+        size, 2.5 to 8; fixed, what holds the whole motion, at least 2).
 
     **Returns:** the path written. Frames are the samples nearest to
     `t[0] + k speed / fps` (`frame_indices`).
@@ -513,7 +523,7 @@ def plot_gait_summary(model: Model, traj, path, *, phases: Mapping | None = None
 
     # Joint coordinates.
     a = ax.get("joints")
-    linear, line, cycle = None, 0, matplotlib.colormaps["tab20"]
+    linear, palette = None, {}
     if a is None:
         pass
     elif joint_q is not None and joint_q.shape[:2] == (len(t), model.n_joints):
@@ -521,8 +531,11 @@ def plot_gait_summary(model: Model, traj, path, *, phases: Mapping | None = None
             dof = JOINT_DOF[kind]
             for d in range(dof):
                 label = name if dof == 1 else f"{name}[{'xyz'[d] if kind == 'spherical' else d}]"
-                style = {"lw": 1, "color": cycle(line % 20), "ls": "--" if name.lower().startswith("right") else "-"}
-                line += 1
+                # Left and right joints of the same name share a colour; right is dashed.
+                side, rest = _side(name)
+                key = (rest, d)
+                color = palette.setdefault(key, f"C{len(palette) % 10}")
+                style = {"lw": 1, "color": color, "ls": "--" if side == "right" else "-"}
                 if kind == "prismatic":
                     linear = linear if linear is not None else a.twinx()
                     linear.plot(t, joint_q[:, j, d], label=f"{label} (m)", **style)
@@ -579,21 +592,22 @@ def plot_gait_summary(model: Model, traj, path, *, phases: Mapping | None = None
     # Phases as coloured bands.
     if phases:
         a = ax["phases"]
-        colors: dict[str, tuple] = {}
+        colors: dict[str, str] = {}
         handles = []
         span = t[-1] - t[0] if t[-1] > t[0] else 1.0
         machines = list(phases)
         for row, machine in enumerate(machines):
-            values = np.asarray(phases[machine]).astype(int).reshape(-1)
+            values = np.asarray(phases[machine])
             if values.ndim != 1 or len(values) == 0:
-                raise ValueError(f"phases['{machine}'] must be a non-empty 1-D int array")
+                raise ValueError(f"phases['{machine}'] must be a non-empty 1-D int array, not shape {values.shape}")
+            values = values.astype(int)
             edges = _phase_edges(t, len(values), machine)
             names = list(phase_names.get(machine, ()))
             y = len(machines) - 1 - row
             for start, stop, value in _runs(values):
                 label = names[value] if 0 <= value < len(names) else str(value)
                 if label not in colors:
-                    colors[label] = matplotlib.colormaps["tab20"](len(colors) % 20)
+                    colors[label] = f"C{len(colors) % 10}"
                     handles.append(Patch(color=colors[label], label=label))
                 x0, x1 = edges[start], edges[stop]
                 a.broken_barh([(x0, x1 - x0)], (y - 0.4, 0.8), facecolors=colors[label], edgecolor="white", lw=0.5)

@@ -13,7 +13,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from ._contact import ContactGeom, contact_geometry, contact_rows, contact_wrench_map
+from ._contact import HOLD, ContactGeom, contact_geometry, contact_rows, contact_wrench_map
 from ._custom_types import Array, Bool, Float
 from ._equations import Equations
 from ._kinematics import joint_coordinates, joint_rows, joint_wrench_map, kinematics, passive_forces
@@ -130,6 +130,11 @@ def assemble(model: Model, equations: Equations, state: State, params=None, inst
     else:
         L, t, w = jnp.zeros((0, n_x)), jnp.zeros((0,)), jnp.zeros((0,))
 
+    if geom is not None:
+        # HOLD contacts: rows on, force fixed at zero (see `_contact`).
+        c0 = layout.contact_offset - 6 * nb
+        held = jnp.repeat(state.contact_mode == HOLD, 3)
+        pinned = pinned.at[c0: c0 + 3 * model.n_contacts].set(held)
     return System(
         inst=inst, bias=bias, wrench_map=B,
         A=jnp.concatenate(A_parts), b=jnp.concatenate(b_parts), active=jnp.concatenate(act_parts),

@@ -9,6 +9,14 @@ against the terrain, or a pair of spheres on two bodies. Its three rows depend o
          as the joints' under semi-implicit Euler).
 - SLIDE: the normal row of STICK, and Coulomb friction f_t = -mu f_n s (s the sliding
          direction) as two rows on the force itself.
+- HOLD:  the rows of STICK with the force fixed at f = 0: the point stays where it is with
+         no force from the terrain, so the figure's own joint torques must keep it there.
+         Only where a controller allows it (`State.contact_hold`), for a point that would
+         pull while another point of its foot (contact group) still pushes: the
+         controller's torques are then chosen so that the centre of pressure stays inside
+         the support (the contact-aware QP of issue 5). A HOLD that the torques cannot
+         satisfy (the residual shows it) releases, and every HOLD is retried as STICK at
+         the start of the next step. Physics is unchanged: the force is zero, never tensile.
 
 `f` is the force the terrain (or the second body) exerts on the body at the contact point,
 in world axes; the other side takes -f. A
@@ -27,8 +35,8 @@ from ._kinematics import Kinematics, point_velocity
 from ._math import skew
 from ._terrain import body_pair_distance, combine_surface, terrain_distance
 
-OFF, STICK, SLIDE = 0, 1, 2
-MODE_NAMES = ("off", "stick", "slide")
+OFF, STICK, SLIDE, HOLD = 0, 1, 2, 3
+MODE_NAMES = ("off", "stick", "slide", "hold")
 # A penetration is pushed out at depth / PUSH_OUT_TIME (never faster than one step).
 PUSH_OUT_TIME = 0.01
 # Tolerances of the active-set tests (forces in N, speeds in m/s, distances in m).
@@ -179,7 +187,7 @@ def contact_rows(model, layout, geom: ContactGeom, mode, sdir, dt, vn_target=Non
     s = sdir
     slide_t = jnp.stack([geom.t1 + geom.mu[:, None] * jnp.sum(geom.t1 * s, -1, keepdims=True) * geom.normal,
                          geom.t2 + geom.mu[:, None] * jnp.sum(geom.t2 * s, -1, keepdims=True) * geom.normal], 1)
-    stick = (mode == STICK)[:, None, None]
+    stick = ((mode == STICK) | (mode == HOLD))[:, None, None]
     slide = (mode == SLIDE)[:, None, None]
     use_kin = jnp.concatenate([stick | slide, jnp.broadcast_to(stick, (k, 2, 1))], 1)  # (K, 3, 1)
     force_rows = jnp.where(slide, jnp.concatenate([jnp.zeros((k, 1, 3)), slide_t], 1), jnp.eye(3))
@@ -206,13 +214,36 @@ def _norm(v):
     return jnp.where(sq > 0, jnp.sqrt(jnp.where(sq > 0, sq, 1.0)), 0.0)
 
 
-def update_modes(geom: ContactGeom, mode, sdir, force, v_after, engage=True):
+def contact_groups(model) -> np.ndarray:
+    """Per contact slot, a group id: slots on bodies joined to each other (a foot and its
+    toe) share a group, so a HOLD is allowed while another point of the group pushes."""
+    a = np.array(model.contact_bodies[0], dtype=int)
+    parent = list(range(model.n_bodies + 1))
+
+    def find(i):
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    has = set(a.tolist())
+    for p, c in zip(model.joint_parent, model.joint_child):
+        if p in has and c in has:
+            parent[find(p)] = find(c)
+    return np.array([find(int(b)) for b in a], dtype=int)
+
+
+def update_modes(geom: ContactGeom, mode, sdir, force, v_after, engage=True, hold=None, group=None):
     """One active-set pass: release tensile contacts, stick <-> slide by the friction cone
     and the sliding velocity, and catch resting touch-downs. Returns (mode, sdir).
 
     `engage=False` allows only the changes that take constraint away (release, stick ->
     slide): the last passes use it so that the passes cannot cycle, and a step never
     ends on a solution whose contacts pull.
+
+    `hold` (per slot, bool) and `group` (`contact_groups`): a tensile slot that may hold
+    goes to HOLD instead of OFF while another slot of its group pushes; a HOLD whose group
+    no longer pushes anywhere releases.
     """
     n = geom.normal
     fn = jnp.sum(force * n, -1)
@@ -221,12 +252,20 @@ def update_modes(geom: ContactGeom, mode, sdir, force, v_after, engage=True):
     vn = jnp.sum(v_after * n, -1)
     vt = v_after - vn[:, None] * n
     vt_norm = _norm(vt)
-    active = mode != OFF
+    active = (mode == STICK) | (mode == SLIDE)
     tensile = active & (fn < -FORCE_TOL)
     breaks = (mode == STICK) & ~tensile & (ft_norm > geom.mu * fn + FORCE_TOL)
-    reverses = (mode == SLIDE) & ~tensile & (jnp.sum(vt * sdir, -1) < -SPEED_TOL) & engage
+    # A sliding point that would stop (or turn back) sticks; if it cannot, it slides again.
+    reverses = (mode == SLIDE) & ~tensile & ((jnp.sum(vt * sdir, -1) < -SPEED_TOL) | (vt_norm < SPEED_TOL)) & engage
     touches = (mode == OFF) & (geom.dist < TOUCH_TOL) & (vn < -SPEED_TOL) & engage
-    new = jnp.where(tensile, OFF, mode)
+    if hold is not None:
+        pushes = active & ~tensile & (fn > FORCE_TOL)
+        same = jnp.asarray(group[:, None] == group[None, :])
+        support = jnp.any(same & pushes[None, :], -1)
+        new = jnp.where(tensile, jnp.where(hold & support, HOLD, OFF), mode)
+        new = jnp.where((mode == HOLD) & ~support, OFF, new)
+    else:
+        new = jnp.where(tensile, OFF, mode)
     new = jnp.where(breaks, SLIDE, new)
     new = jnp.where(reverses, STICK, new)
     # A touch-down while the point moves along the surface starts sliding that way.

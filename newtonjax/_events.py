@@ -20,7 +20,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._assembly import assemble, make_instant
-from ._contact import EDGE_FAR, OFF, SPEED_TOL, STICK, TOUCH_TOL, contact_geometry, point_velocity_after, update_modes
+from ._contact import (EDGE_FAR, HOLD, OFF, SPEED_TOL, STICK, TOUCH_TOL, contact_geometry, contact_groups,
+                       point_velocity_after, update_modes)
 from ._integrate import advance
 from ._kinematics import BodyState, kinematics
 from ._solve import Solution, solve
@@ -31,6 +32,9 @@ N_BISECT = 14  # isolates a touch-down to dt / 2^14 before the Newton steps
 N_NEWTON = 2
 # A contact that leaves an impact faster than this bounces (mode OFF), else it sticks.
 BOUNCE_SPEED = 1e-3
+# A pass whose HOLD contacts leave a larger residual (m/s^2 on the rows) than this could
+# not be held by the figure's torques: its HOLDs release.
+HOLD_RESIDUAL = 1e-5
 
 
 def _contact_forces(model, layout, x):
@@ -50,13 +54,20 @@ def solve_contacts(model, equations, state, params, dt, *, impulse=False, vn_tar
     # The kinematics do not depend on the modes: computed once for every pass.
     inst = make_instant(model, equations, state, params)
 
+    hold = None if impulse or state.contact_hold is None else state.contact_hold
+    group = contact_groups(model)
+
     def run(mode, sdir, engage=True):
         st = eqx.tree_at(lambda s: (s.contact_mode, s.contact_dir), state, (mode, sdir))
         system = assemble(model, equations, st, params, inst=inst, dt=dt, impulse=impulse, vn_target=vn_target)
         sol = solve(model, equations, system)
         h = 1.0 if impulse else dt
         v_after = point_velocity_after(system.geom, sol.acc, h, model)
-        new_mode, new_sdir = update_modes(system.geom, mode, sdir, _contact_forces(model, layout, sol.x), v_after, engage)
+        new_mode, new_sdir = update_modes(system.geom, mode, sdir, _contact_forces(model, layout, sol.x), v_after,
+                                          engage, hold, group if hold is not None else None)
+        if hold is not None:
+            failed = (mode == HOLD) & (sol.residual > HOLD_RESIDUAL)
+            new_mode = jnp.where(failed, OFF, new_mode)
         return sol, new_mode, new_sdir
 
     # Every pass is one traced solve inside the scan (compile time is paid once); passes
@@ -125,6 +136,8 @@ def contact_step(model, equations, state, params, dt, on_impact=None):
     right after the impact (`hits`: the contacts that struck); what it switches (equations,
     the control state) governs the rest of the step. It must keep the state's structure.
     """
+    # Every HOLD is retried as STICK first: the point may push again.
+    state = eqx.tree_at(lambda s: s.contact_mode, state, jnp.where(state.contact_mode == HOLD, STICK, state.contact_mode))
     sol, inst0, geom0, mode, sdir, settled = solve_contacts(model, equations, state, params, dt)
     b0 = state.bodies
     end = advance(model, b0, sol.acc, dt)

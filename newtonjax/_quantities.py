@@ -325,4 +325,6 @@ def quantity_dim(q: Quantity, model: Model, layout: Layout) -> int:
         return len(q._cols(model))
     if isinstance(q, JointTorque):
         return len(q._cols(model, layout))
+    if hasattr(q, "dim_for"):
+        return q.dim_for(model, layout)
     return q.dim

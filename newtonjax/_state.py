@@ -38,6 +38,7 @@ class State(eqx.Module):
     contact_dir: Float[Array, "n_contacts 3"]  # sliding direction of SLIDE contacts
     slot_weight: Float[Array, " n_slots"] = None
     control: object = ()
+    contact_hold: Bool[Array, " n_contacts"] = None  # a controller may HOLD these (`_contact`)
 
 
 def init_state(model: Model, equations: Equations | None = None, *, active: Iterable[str] = (),
@@ -76,6 +77,7 @@ def init_state(model: Model, equations: Equations | None = None, *, active: Iter
         n_steps=jnp.zeros((), jnp.int32),
         contact_mode=jnp.zeros(model.n_contacts, jnp.int32),
         contact_dir=jnp.zeros((model.n_contacts, 3)),
+        contact_hold=jnp.zeros(model.n_contacts, bool),
         slot_weight=jnp.asarray(np.array([0.0 if w is None else w for w in
                                           (eqs.loose or (None,) * len(eqs.slots))], float)),
     )

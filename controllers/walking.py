@@ -1,0 +1,196 @@
+"""The biped walking algorithm (the paper's Figure 8, with its lower-level procedures
+written out) for the `biped` model (DESIGN.md section 7).
+
+Machine `walk`: START -> LAUNCH (shift the weight onto the first stance foot) -> SWING ->
+DOUBLE-SUPPORT -> SWING ... with swing <-> stance swapped at every lift-off; FALLEN when
+the torso drops (nothing then holds the figure up: the fall shows).
+
+The procedures (each a named equation; which foot they talk about is the role binding):
+- TORSO-ORIENTATION: `orient_with_pd` of the torso to a slight forward lean.
+- TORSO-ACCELERATION with the balance term F of Figure 8's Q: the COM's horizontal
+  acceleration F = Kv (speed - v) forward and Kp (y_ref - y) - Kv v sideways, with y_ref
+  over the stance foot in single support, between the feet in double support; plus the
+  COM height held by PD.
+- SWING-HEEL-TRAJECTORY (`move_to_target`): the swing heel follows a quintic, lifted by
+  the swing height, to a foot placement re-planned every step from the COM state
+  (x_com + k v, the capture-point rule), reaching the ground at the end of the time in air
+  and going on down until it strikes.
+- SWING-FOOT-ORIENTATION: the swing foot level, toe up by the strike angle near the end.
+- SWING-TOE-ANGLE, STANCE-TOE-ANGLE: toes flat. STANCE-KNEE-ANGLE: a slightly bent knee.
+
+How the equations hold: all of them are *loose* (weighted terms of Q, the paper's
+Discussion), and the stance foot's contacts may be held by the controller (`hold_contacts`,
+`newtonjax._contact.HOLD`): a point that would pull while the rest of its foot pushes
+is kept down with zero force, so the QP picks torques whose centre of pressure stays on
+the foot. The ground forces are the physics' own: they push, inside the friction cone; a
+demand the contacts cannot meet is not met, and if balance is lost the figure falls.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+from newtonjax import COM, JointTorque, LinearEquation, Model, PDEquation, Point
+
+from . import _algorithm as A
+from ._lowlevel import Components, ContactForces, loose, move_to_target, orient_with_pd, set_angle_with_pd
+
+# Heel: the middle of the foot body's two heel contact points (body coordinates).
+SIDES = ("left", "right")
+LEG_JOINTS = ("hip", "knee", "ankle", "toe")
+
+
+class WalkParams(eqx.Module):
+    """Every number of the walking algorithm (a pytree: differentiable, vmappable, tunable)."""
+
+    speed: float = 0.7  # desired forward speed (m/s)
+    time_in_air: float = 0.42  # swing duration (s)
+    double_support: float = 0.1  # (s)
+    launch_time: float = 0.5  # weight shift before the first step (s)
+    swing_height: float = 0.06  # lift of the heel path's middle (m)
+    strike_speed: float = 0.2  # downward heel speed at the end of its path (m/s)
+    strike_pitch: float = 0.1  # toe-up angle of the swing foot at heel strike (rad)
+    heel_tracking: float = 0.04  # horizon of the correction toward the heel path (s)
+    torso_pitch: float = 0.04  # forward lean (rad)
+    torso_horizon: float = 0.25  # (s)
+    stance_knee: float = 0.0  # stance knee angle relative to the standing pose (rad)
+    knee_horizon: float = 0.3
+    foot_horizon: float = 0.12
+    toe_horizon: float = 0.12
+    height_drop: float = 0.02  # COM height below the standing one (m)
+    height_horizon: float = 0.5
+    place_kv: float = 0.3  # foot placement: x = x_com + place_kv vx + place_dx (s)
+    place_dx: float = 0.0
+    place_kvy: float = 0.3
+    step_width: float = 0.1  # lateral foot offset from the COM (m)
+    balance_kv: float = 2.0  # Kv of F forward (1/s)
+    balance_kp_y: float = 6.0  # Kp, Kv of F sideways
+    balance_kv_y: float = 4.0
+    lateral_shift: float = 0.7  # fraction of the way to the stance foot y_ref sits
+    w_torso: float = 100.0
+    w_heel: float = 30.0
+    w_foot: float = 10.0
+    w_toe: float = 3.0
+    w_knee: float = 1.0
+    w_balance: float = 3.0
+    w_height: float = 10.0
+    w_torque: float = 1e-6
+    w_force: float = 1e-7
+    fall_height: float = 0.7  # torso COM height below which the figure has fallen (m)
+
+
+def _pitch_quat(angle):
+    return jnp.array([jnp.cos(angle / 2), 0.0, jnp.sin(angle / 2), 0.0])
+
+
+def _heel(model: Model, side: str):
+    pts = np.asarray(model.contact_local)[np.asarray(model.contact_body) == model.body_index(f"{side}_foot")]
+    return tuple(float(v) for v in pts.mean(0))
+
+
+def walking_controller(model: Model) -> A.Controller:
+    """The walking algorithm as a `Controller` (build it, run with `WalkParams`)."""
+    torso = model.body_index("torso")
+    heels = {s: _heel(model, s) for s in SIDES}
+    com = COM()
+    ctl = A.Controller(model, roles={"swing": ("right", "left"), "stance": ("left", "right")})
+
+    def foot_y(inst, side):
+        return inst.kin.pos[model.body_index(f"{side}_foot"), 1]
+
+    def balance(inst, y_ref):
+        p = inst.params
+        v = com.rate(inst)
+        y = com.value(inst)[1]
+        return jnp.stack([p.balance_kv * (p.speed - v[0]), p.balance_kp_y * (y_ref - y) - p.balance_kv_y * v[1]])
+
+    def single(r):
+        def rhs(inst):  # y_ref: lateral_shift of the way from between the feet to the stance foot
+            ys, yw = foot_y(inst, r.stance), foot_y(inst, r.swing)
+            return balance(inst, 0.5 * (ys + yw) + inst.params.lateral_shift * 0.5 * (ys - yw))
+        return loose(LinearEquation("balance-single", ((1.0, Components(com, (0, 1))),), rhs), 3.0)
+
+    def double(inst):
+        return balance(inst, 0.5 * (foot_y(inst, "left") + foot_y(inst, "right")))
+
+    def placement(r):
+        side = 1.0 if r.swing == "left" else -1.0
+        heel_dx = heels[r.swing][0]
+
+        def target(inst):
+            p = inst.params
+            c, v = com.value(inst), com.rate(inst)
+            x = c[0] + p.place_kv * v[0] + p.place_dx + heel_dx
+            y = c[1] + side * p.step_width + p.place_kvy * v[1]
+            return jnp.stack([x, y, 0.0])
+        return target
+
+    ctl.equation(A.per_role("balance-single", single))
+    ctl.equation(loose(LinearEquation("balance-double", ((1.0, Components(com, (0, 1))),), double), 3.0))
+    ctl.equation(loose(orient_with_pd("torso-orientation", "torso"), 100.0))
+    ctl.equation(loose(PDEquation("com-height", Components(com, (2,)), None, 0.5), 10.0))
+    ctl.equation(A.per_role("swing-heel", lambda r: loose(move_to_target(
+        "swing-heel", Point(f"{r.swing}_foot", heels[r.swing]), target_fn=placement(r)), 30.0)))
+    ctl.equation(A.per_role("swing-foot", lambda r: loose(orient_with_pd("swing-foot", f"{r.swing}_foot"), 10.0)))
+    ctl.equation(A.per_role("swing-toe", lambda r: loose(set_angle_with_pd("swing-toe", f"{r.swing}_toe"), 3.0)))
+    ctl.equation(A.per_role("stance-toe", lambda r: loose(set_angle_with_pd("stance-toe", f"{r.stance}_toe"), 3.0)))
+    ctl.equation(A.per_role("stance-knee", lambda r: loose(set_angle_with_pd("stance-knee", f"{r.stance}_knee"), 1.0)))
+    for j in model.joint_names:
+        ctl.quadratic(f"torque:{j}", JointTorque(j))
+    ctl.quadratic("contact-forces", ContactForces())
+
+    P = lambda f: (lambda c: f(c.params))  # noqa: E731  (data from the parameters)
+    torso_eq = A.add_equation("torso-orientation", target=P(lambda p: _pitch_quat(p.torso_pitch)),
+                              horizon=P(lambda p: p.torso_horizon), weight=P(lambda p: p.w_torso))
+    height_eq = A.add_equation("com-height", target=lambda c: com.value(c.inst)[2:] - c.params.height_drop,
+                               horizon=P(lambda p: p.height_horizon), weight=P(lambda p: p.w_height))
+    toes = [A.add_equation("stance-toe", target=jnp.zeros(1), horizon=P(lambda p: p.toe_horizon), weight=P(lambda p: p.w_toe))]
+    knee = A.add_equation("stance-knee", target=P(lambda p: jnp.atleast_1d(p.stance_knee)), horizon=P(lambda p: p.knee_horizon),
+                          weight=P(lambda p: p.w_knee))
+    torques = [A.add_quadratic(f"torque:{j}", weight=P(lambda p: p.w_torque)) for j in model.joint_names]
+    torques.append(A.add_quadratic("contact-forces", weight=P(lambda p: p.w_force)))
+    swing_start = [
+        A.hold_contacts("{stance}_foot", "{stance}_toe"),
+        A.add_equation("swing-heel", duration=P(lambda p: p.time_in_air), lift=P(lambda p: p.swing_height),
+                       target_vel=P(lambda p: jnp.array([0.0, 0.0, -p.strike_speed])),
+                       tracking=P(lambda p: p.heel_tracking), weight=P(lambda p: p.w_heel)),
+        A.add_equation("swing-foot", target=jnp.array([1.0, 0.0, 0.0, 0.0]), horizon=P(lambda p: p.foot_horizon),
+                       weight=P(lambda p: p.w_foot)),
+        A.add_equation("swing-toe", target=jnp.zeros(1), horizon=P(lambda p: p.toe_horizon), weight=P(lambda p: p.w_toe)),
+        A.remove_equation("balance-double"),
+        A.add_equation("balance-single", weight=P(lambda p: p.w_balance)),
+        knee,
+    ]
+    fallen = A.Predicate(lambda c: c.inst.kin.pos[torso, 2] < c.params.fall_height, "torso-below-fall-height")
+    strike = A.hits_ground("{swing}_foot") | A.hits_ground("{swing}_toe")
+
+    walk = ctl.machine("walk", "START")
+    walk.transition("START", "LAUNCH", A.TRUE, [
+        A.hold_contacts("left_foot", "left_toe", "right_foot", "right_toe"),
+        torso_eq, height_eq, *toes, *torques,
+        A.add_equation("balance-single", weight=P(lambda p: p.w_balance)),
+    ])
+    walk.transition("LAUNCH", "SWING", A.after(lambda c: c.params.launch_time), swing_start)
+    walk.transition("SWING", "DOUBLE-SUPPORT", strike, [
+        A.hold_contacts("left_foot", "left_toe", "right_foot", "right_toe"),
+        A.remove_equation("swing-heel", "swing-toe", "balance-single", "stance-knee"),
+        A.set_data("swing-foot", target=jnp.array([1.0, 0.0, 0.0, 0.0])),
+        A.add_equation("balance-double", weight=P(lambda p: p.w_balance)),
+    ])
+    walk.transition("DOUBLE-SUPPORT", "SWING", A.after(lambda c: c.params.double_support),
+                    [A.swap_roles(), *swing_start])
+    for s in ("LAUNCH", "SWING", "DOUBLE-SUPPORT"):
+        walk.transition(s, "FALLEN", fallen, [A.remove_equation(
+            "torso-orientation", "com-height", "balance-single", "balance-double", "swing-heel", "swing-foot",
+            "swing-toe", "stance-toe", "stance-knee")])
+    return ctl
+
+
+def walking_program(model: Model):
+    """`walking_controller(model).build()`."""
+    return walking_controller(model).build()
+
+
+__all__ = ["WalkParams", "walking_controller", "walking_program"]
