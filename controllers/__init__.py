@@ -36,6 +36,7 @@ from ._algorithm import (
     hold_contacts as hold_contacts,
     in_state as in_state,
     leaves_ground as leaves_ground,
+    lift_contacts as lift_contacts,
     new_unknown as new_unknown,
     on_ground as on_ground,
     per_role as per_role,

@@ -90,22 +90,25 @@ class Context:
 class Predicate:
     """A condition of a transition: `fn(ctx) -> bool` (jittable); combine with `&`, `|`, `~`."""
 
-    def __init__(self, fn: Callable, label: str = "predicate", bodies: tuple = ()):
-        self.fn, self.label, self.bodies = fn, label, bodies
+    def __init__(self, fn: Callable, label: str = "predicate", bodies: tuple = (), states: tuple = ()):
+        # `bodies` and `states` ((machine, state) pairs) are checked when the algorithm is built.
+        self.fn, self.label, self.bodies, self.states = fn, label, bodies, states
 
     def __call__(self, ctx):
         return jnp.asarray(self.fn(ctx), bool)
 
     def __and__(self, other):
         o = as_predicate(other)
-        return Predicate(lambda c: self(c) & o(c), f"({self.label} and {o.label})", self.bodies + o.bodies)
+        return Predicate(lambda c: self(c) & o(c), f"({self.label} and {o.label})", self.bodies + o.bodies,
+                         self.states + o.states)
 
     def __or__(self, other):
         o = as_predicate(other)
-        return Predicate(lambda c: self(c) | o(c), f"({self.label} or {o.label})", self.bodies + o.bodies)
+        return Predicate(lambda c: self(c) | o(c), f"({self.label} or {o.label})", self.bodies + o.bodies,
+                         self.states + o.states)
 
     def __invert__(self):
-        return Predicate(lambda c: ~self(c), f"not {self.label}", self.bodies)
+        return Predicate(lambda c: ~self(c), f"not {self.label}", self.bodies, self.states)
 
     def __repr__(self):
         return f"Predicate({self.label})"
@@ -191,7 +194,7 @@ def after(seconds) -> Predicate:
 
 def in_state(machine: str, state: str) -> Predicate:
     """Another machine is in the given state."""
-    return Predicate(lambda c: c.in_state(machine, state), f"in_state({machine}, {state})")
+    return Predicate(lambda c: c.in_state(machine, state), f"in_state({machine}, {state})", states=((machine, state),))
 
 
 # --- actions --------------------------------------------------------------------------
@@ -302,8 +305,15 @@ def hold_contacts(*bodies) -> Action:
     """Let the controller HOLD the contacts of these bodies (names, '{role}' templates or
     functions of the roles; see `newtonjax._contact`): while one point of a foot pushes,
     the torques keep its other points down with zero force rather than let them pull.
-    Contacts of other bodies are not held (a swing foot lifts freely)."""
+    Contacts of other bodies are not held."""
     return Action("hold", ",".join(map(str, bodies)), bodies)
+
+
+def lift_contacts(*bodies) -> Action:
+    """The contacts of these bodies are tried off first each step (a swing foot leaving the
+    ground): they stay off unless the point would then move into the terrain. Contacts of
+    other bodies are not."""
+    return Action("lift", ",".join(map(str, bodies)), bodies)
 
 
 def call(fn: Callable) -> Action:
@@ -475,6 +485,19 @@ class Controller:
                 if sup == m.name:
                     raise ValueError(f"machine '{m.name}' cannot be active_in itself")
                 self.machines[names.index(sup)].state_index(st)
+            entered = {m.initial} | {tr.dst for tr in m.transitions}
+            for tr in m.transitions:
+                if tr.src not in entered:
+                    raise ValueError(f"machine '{m.name}': transition {tr.src} -> {tr.dst} starts from state '{tr.src}', "
+                                     "which is neither the initial state nor entered by any transition (misspelt?); "
+                                     f"states entered: {sorted(entered)}")
+                for mn, sn in tr.when.states:
+                    if mn not in names:
+                        raise ValueError(f"machine '{m.name}', {tr.src} -> {tr.dst}: {tr.when.label} names no machine "
+                                         f"'{mn}'; machines: {names}")
+                    if sn not in self.machines[names.index(mn)].states:
+                        raise ValueError(f"machine '{m.name}', {tr.src} -> {tr.dst}: {tr.when.label}: machine '{mn}' "
+                                         f"has no state '{sn}'; states: {list(self.machines[names.index(mn)].states)}")
             for tr in m.transitions:
                 for a in tr.actions:
                     touched = ()
@@ -731,7 +754,7 @@ class Program:
             j = self._var_index(action.name)
             v = jnp.asarray(_value(action.data[0][1], ctx_for(None)), float)
             c = dataclasses.replace(c, vars=c.vars.at[j].set(jnp.where(fire, v, c.vars[j])))
-        elif action.kind == "hold":
+        elif action.kind in ("hold", "lift"):
             masks = []
             for r in self.bindings:
                 m = np.zeros(self.model.n_contacts, bool)
@@ -739,7 +762,8 @@ class Program:
                     m[_contacts_of(self.model, _body_of(b, r))] = True
                 masks.append(m)
             mask = jnp.asarray(np.stack(masks))[c.binding]
-            state = dataclasses.replace(state, contact_hold=jnp.where(fire, mask, state.contact_hold))
+            field = "contact_hold" if action.kind == "hold" else "contact_lift"
+            state = dataclasses.replace(state, **{field: jnp.where(fire, mask, getattr(state, field))})
         elif action.kind == "call":
             new = action.spec(ctx_for(None))
             return jax.tree.map(lambda a, b: jnp.where(fire, a, b), new, state)
@@ -768,6 +792,18 @@ class Program:
             state = dataclasses.replace(state, control=c)
             state = self._leave(state, j, stop)
             c = state.control
+        return state
+
+    def _enter(self, state, i, dst: str, fire):
+        """Machine i enters `dst`: sub-machines of that state start afresh (their time in
+        state counts from now, not from when they were last stopped)."""
+        for j in self._subs[i]:
+            sub = self.machines[j]
+            if sub.active_in[1] == dst:
+                c = state.control
+                state = dataclasses.replace(state, control=dataclasses.replace(
+                    c, entered=c.entered.at[j].set(jnp.where(fire, state.t, c.entered[j]))))
+                state = self._enter(state, j, sub.initial, fire)
         return state
 
     def evaluate(self, state, params, *, touchdown=None, released=None, fired=None):
@@ -800,13 +836,24 @@ class Program:
                     c, machine=c.machine.at[i].set(jnp.where(fire, m.state_index(tr.dst), c.machine[i])),
                     entered=c.entered.at[i].set(jnp.where(fire, state.t, c.entered[i])),
                     transitions=c.transitions + fire.astype(jnp.int32)))
+                state = self._enter(state, i, tr.dst, fire)
                 done = done | fire
         return self._sync(state)
 
-    def step(self, state, dt, params=None):
+    def step(self, state, dt, params=None, pushes=()):
         """One step: the machines at the step's start, the simulator step (machines again at a
-        touch-down's isolated time), the events kept for the next step. Returns `(state, StepInfo)`."""
+        touch-down's isolated time), the events kept for the next step. Returns `(state, StepInfo)`.
+
+        `pushes`: deliberate disturbances, `(time, fx, fy, fz, duration, body)` tuples (static):
+        the force acts on the body's COM while `time <= t < time + duration`.
+        """
         state = self.evaluate(state, params, released=state.control.released, fired=state.control.fired)
+        if pushes:
+            f = jnp.zeros((self.model.n_bodies, 3))
+            for t0, fx, fy, fz, dur, body in pushes:
+                on = (state.t >= t0 - 1e-12) & (state.t < t0 + dur - 1e-12)
+                f = f.at[self.model.body_index(body)].add(jnp.where(on, jnp.array([fx, fy, fz], float), 0.0))
+            state = dataclasses.replace(state, external_force=f)
 
         def on_impact(st, hits):
             return self.evaluate(st, params, touchdown=hits)
@@ -817,10 +864,10 @@ class Program:
         new = dataclasses.replace(new, control=dataclasses.replace(c, released=info.release, fired=info.event_fired))
         return new, info
 
-    def rollout(self, state, n_steps: int, dt, params=None):
+    def rollout(self, state, n_steps: int, dt, params=None, pushes=()):
         """`n_steps` steps as one jitted `lax.scan`. Returns `(final_state, Trajectory, machine)`,
-        `machine` the machines' states (T, n_machines) with T = n_steps + 1."""
-        return _rollout(self, state, n_steps, dt, params)
+        `machine` the machines' states (T, n_machines) with T = n_steps + 1. `pushes` as for `step`."""
+        return _rollout(self, state, n_steps, dt, params, tuple(tuple(p) for p in pushes))
 
 
 def _live_roles(program, state):
@@ -828,11 +875,11 @@ def _live_roles(program, state):
 
 
 @eqx.filter_jit
-def _rollout(program, state, n_steps, dt, params):
+def _rollout(program, state, n_steps, dt, params, pushes=()):
     model, eqs = program.model, program.equations
 
     def body(st, _):
-        new, info = program.step(st, dt, params)
+        new, info = program.step(st, dt, params, pushes)
         return new, (_record(model, eqs, new, info), new.control.machine)
 
     final, (recs, machine) = jax.lax.scan(body, state, None, length=n_steps)

@@ -32,7 +32,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from newtonjax import COM, JointTorque, LinearEquation, Model, PDEquation, Point
+from newtonjax import COM, BodyAccelerations, JointTorque, LinearEquation, Model, PDEquation, Point
 
 from . import _algorithm as A
 from ._lowlevel import Components, ContactForces, loose, move_to_target, orient_with_pd, set_angle_with_pd
@@ -46,7 +46,7 @@ class WalkParams(eqx.Module):
     """Every number of the walking algorithm (a pytree: differentiable, vmappable, tunable)."""
 
     speed: float = 0.7  # desired forward speed (m/s)
-    time_in_air: float = 0.42  # swing duration (s)
+    time_in_air: float = 0.38  # swing duration (s)
     double_support: float = 0.1  # (s)
     launch_time: float = 0.5  # weight shift before the first step (s)
     swing_height: float = 0.06  # lift of the heel path's middle (m)
@@ -63,21 +63,23 @@ class WalkParams(eqx.Module):
     height_horizon: float = 0.5
     place_kv: float = 0.3  # foot placement: x = x_com + place_kv vx + place_dx (s)
     place_dx: float = 0.0
-    place_kvy: float = 0.3
-    step_width: float = 0.1  # lateral foot offset from the COM (m)
+    place_kvy: float = 0.33  # foot placement sideways: y = y_com +- step_width + place_kvy vy
+    step_width: float = 0.08  # lateral foot offset from the COM (m)
     balance_kv: float = 2.0  # Kv of F forward (1/s)
-    balance_kp_y: float = 6.0  # Kp, Kv of F sideways
+    balance_kp_y: float = 4.0  # Kp, Kv of F sideways
     balance_kv_y: float = 4.0
-    lateral_shift: float = 0.7  # fraction of the way to the stance foot y_ref sits
+    lateral_shift: float = 0.4  # fraction of the way to the stance foot y_ref sits
     w_torso: float = 100.0
-    w_heel: float = 30.0
-    w_foot: float = 10.0
+    w_heel: float = 100.0
+    w_foot: float = 30.0
     w_toe: float = 3.0
-    w_knee: float = 1.0
+    w_knee: float = 0.0
     w_balance: float = 3.0
     w_height: float = 10.0
     w_torque: float = 1e-6
     w_force: float = 1e-7
+    w_accel: float = 1e-2
+    w_down: float = 30.0
     fall_height: float = 0.7  # torso COM height below which the figure has fallen (m)
 
 
@@ -115,14 +117,20 @@ def walking_controller(model: Model) -> A.Controller:
     def double(inst):
         return balance(inst, 0.5 * (foot_y(inst, "left") + foot_y(inst, "right")))
 
+    # The heel sits this far behind the ankle (x, standing pose).
+    ankle = {s: np.asarray(model.anchor_child)[model.joint_index(f"{s}_ankle")] for s in SIDES}
+    heel_behind = {s: float(ankle[s][0] - heels[s][0]) for s in SIDES}
+
     def placement(r):
         side = 1.0 if r.swing == "left" else -1.0
-        heel_dx = heels[r.swing][0]
 
         def target(inst):
+            # The ankle lands half a nominal step ahead of the COM, corrected by the speed
+            # error (slower than wanted: a shorter step, so the figure tips forward).
             p = inst.params
             c, v = com.value(inst), com.rate(inst)
-            x = c[0] + p.place_kv * v[0] + p.place_dx + heel_dx
+            half_step = 0.5 * p.speed * (p.time_in_air + p.double_support)
+            x = c[0] + half_step + p.place_kv * (v[0] - p.speed) + p.place_dx - heel_behind[r.swing]
             y = c[1] + side * p.step_width + p.place_kvy * v[1]
             return jnp.stack([x, y, 0.0])
         return target
@@ -137,9 +145,21 @@ def walking_controller(model: Model) -> A.Controller:
     ctl.equation(A.per_role("swing-toe", lambda r: loose(set_angle_with_pd("swing-toe", f"{r.swing}_toe"), 3.0)))
     ctl.equation(A.per_role("stance-toe", lambda r: loose(set_angle_with_pd("stance-toe", f"{r.stance}_toe"), 3.0)))
     ctl.equation(A.per_role("stance-knee", lambda r: loose(set_angle_with_pd("stance-knee", f"{r.stance}_knee"), 1.0)))
+    # Feet kept flat and down where they should be on the ground (satisfied, at no cost,
+    # while their contacts hold; they press a foot that an impact bounced back down).
+    def heel_down(role):
+        return lambda r: loose(PDEquation(f"{role}-heel-down", Components(Point(f"{getattr(r, role)}_foot",
+                                                                             heels[getattr(r, role)]), (2,)),
+                                          (0.0,), 0.1), 30.0)
+    ctl.equation(A.per_role("stance-heel-down", heel_down("stance")))
+    ctl.equation(A.per_role("swing-heel-down", heel_down("swing")))
+    ctl.equation(A.per_role("stance-foot", lambda r: loose(orient_with_pd("stance-foot", f"{r.stance}_foot"), 30.0)))
     for j in model.joint_names:
         ctl.quadratic(f"torque:{j}", JointTorque(j))
     ctl.quadratic("contact-forces", ContactForces())
+    # Figure 1's Q: small accelerations wherever nothing else decides them (a leg that
+    # loses its footing is not swung as a reaction mass).
+    ctl.quadratic("accelerations", BodyAccelerations())
 
     P = lambda f: (lambda c: f(c.params))  # noqa: E731  (data from the parameters)
     torso_eq = A.add_equation("torso-orientation", target=P(lambda p: _pitch_quat(p.torso_pitch)),
@@ -151,16 +171,22 @@ def walking_controller(model: Model) -> A.Controller:
                           weight=P(lambda p: p.w_knee))
     torques = [A.add_quadratic(f"torque:{j}", weight=P(lambda p: p.w_torque)) for j in model.joint_names]
     torques.append(A.add_quadratic("contact-forces", weight=P(lambda p: p.w_force)))
+    torques.append(A.add_quadratic("accelerations", weight=P(lambda p: p.w_accel)))
     swing_start = [
         A.hold_contacts("{stance}_foot", "{stance}_toe"),
+        A.lift_contacts("{swing}_foot", "{swing}_toe"),
         A.add_equation("swing-heel", duration=P(lambda p: p.time_in_air), lift=P(lambda p: p.swing_height),
                        target_vel=P(lambda p: jnp.array([0.0, 0.0, -p.strike_speed])),
                        tracking=P(lambda p: p.heel_tracking), weight=P(lambda p: p.w_heel)),
         A.add_equation("swing-foot", target=jnp.array([1.0, 0.0, 0.0, 0.0]), horizon=P(lambda p: p.foot_horizon),
                        weight=P(lambda p: p.w_foot)),
         A.add_equation("swing-toe", target=jnp.zeros(1), horizon=P(lambda p: p.toe_horizon), weight=P(lambda p: p.w_toe)),
-        A.remove_equation("balance-double"),
+        A.remove_equation("balance-double", "swing-heel-down"),
         A.add_equation("balance-single", weight=P(lambda p: p.w_balance)),
+        A.add_equation("stance-foot", target=jnp.array([1.0, 0.0, 0.0, 0.0]), horizon=P(lambda p: p.foot_horizon),
+                       weight=P(lambda p: p.w_foot)),
+        A.add_equation("stance-heel-down", target=jnp.zeros(1), horizon=P(lambda p: p.foot_horizon),
+                       weight=P(lambda p: p.w_down)),
         knee,
     ]
     fallen = A.Predicate(lambda c: c.inst.kin.pos[torso, 2] < c.params.fall_height, "torso-below-fall-height")
@@ -175,16 +201,23 @@ def walking_controller(model: Model) -> A.Controller:
     walk.transition("LAUNCH", "SWING", A.after(lambda c: c.params.launch_time), swing_start)
     walk.transition("SWING", "DOUBLE-SUPPORT", strike, [
         A.hold_contacts("left_foot", "left_toe", "right_foot", "right_toe"),
+        A.lift_contacts(),
         A.remove_equation("swing-heel", "swing-toe", "balance-single", "stance-knee"),
         A.set_data("swing-foot", target=jnp.array([1.0, 0.0, 0.0, 0.0])),
         A.add_equation("balance-double", weight=P(lambda p: p.w_balance)),
+        A.add_equation("swing-heel-down", target=jnp.zeros(1), horizon=P(lambda p: p.foot_horizon),
+                       weight=P(lambda p: p.w_down)),
     ])
-    walk.transition("DOUBLE-SUPPORT", "SWING", A.after(lambda c: c.params.double_support),
+    # The next swing starts once the landed foot is flat (its toe down too) and the double
+    # support has lasted its time (or at the latest after the time in air).
+    flat = A.on_ground("{swing}_toe") & A.on_ground("{swing}_foot")
+    walk.transition("DOUBLE-SUPPORT", "SWING",
+                    (A.after(lambda c: c.params.double_support) & flat) | A.after(lambda c: c.params.time_in_air),
                     [A.swap_roles(), *swing_start])
     for s in ("LAUNCH", "SWING", "DOUBLE-SUPPORT"):
         walk.transition(s, "FALLEN", fallen, [A.remove_equation(
             "torso-orientation", "com-height", "balance-single", "balance-double", "swing-heel", "swing-foot",
-            "swing-toe", "stance-toe", "stance-knee")])
+            "swing-toe", "stance-toe", "stance-knee", "stance-foot", "stance-heel-down", "swing-heel-down")])
     return ctl
 
 

@@ -76,6 +76,8 @@ def assemble(model: Model, equations: Equations, state: State, params=None, inst
         dt = 1.0
 
     bias = jnp.zeros(6 * nb) if impulse else passive_forces(model, state.bodies, kin).reshape(-1)
+    if not impulse and state.external_force is not None:
+        bias = bias + jnp.concatenate([state.external_force, jnp.zeros((nb, 3))], 1).reshape(-1)
     B = jnp.zeros((6 * nb, n_z))
     if model.n_joints:
         B = B.at[:, : 6 * model.n_joints].set(joint_wrench_map(model, kin))

@@ -11,12 +11,17 @@ against the terrain, or a pair of spheres on two bodies. Its three rows depend o
          direction) as two rows on the force itself.
 - HOLD:  the rows of STICK with the force fixed at f = 0: the point stays where it is with
          no force from the terrain, so the figure's own joint torques must keep it there.
-         Only where a controller allows it (`State.contact_hold`), for a point that would
-         pull while another point of its foot (contact group) still pushes: the
+         Only where a controller allows it (`State.contact_hold`: a support foot), for a
+         point that would pull while another point still pushes: the
          controller's torques are then chosen so that the centre of pressure stays inside
          the support (the contact-aware QP of issue 5). A HOLD that the torques cannot
          satisfy (the residual shows it) releases, and every HOLD is retried as STICK at
          the start of the next step. Physics is unchanged: the force is zero, never tensile.
+
+A controller may also mark contacts it wants to leave the ground (`State.contact_lift`, a
+swing foot): each step tries them OFF first, and they engage again if the point would then
+move into the terrain. Both are ways of picking, among the complementary solutions that
+free torques allow, the one the controller means; every one of them is physical.
 
 `f` is the force the terrain (or the second body) exerts on the body at the contact point,
 in world axes; the other side takes -f. A
@@ -241,9 +246,9 @@ def update_modes(geom: ContactGeom, mode, sdir, force, v_after, engage=True, hol
     slide): the last passes use it so that the passes cannot cycle, and a step never
     ends on a solution whose contacts pull.
 
-    `hold` (per slot, bool) and `group` (`contact_groups`): a tensile slot that may hold
-    goes to HOLD instead of OFF while another slot of its group pushes; a HOLD whose group
-    no longer pushes anywhere releases.
+    `hold` (per slot, bool): a tensile slot that may hold goes to HOLD instead of OFF while
+    another slot pushes; a HOLD when nothing pushes any more releases. (`group`, from
+    `contact_groups`, is accepted for callers that narrow this to a foot.)
     """
     n = geom.normal
     fn = jnp.sum(force * n, -1)
@@ -259,9 +264,11 @@ def update_modes(geom: ContactGeom, mode, sdir, force, v_after, engage=True, hol
     reverses = (mode == SLIDE) & ~tensile & ((jnp.sum(vt * sdir, -1) < -SPEED_TOL) | (vt_norm < SPEED_TOL)) & engage
     touches = (mode == OFF) & (geom.dist < TOUCH_TOL) & (vn < -SPEED_TOL) & engage
     if hold is not None:
+        # While anything else pushes, a held point can stay down with zero force (if the
+        # torques cannot manage that, the residual shows it and the point releases).
         pushes = active & ~tensile & (fn > FORCE_TOL)
-        same = jnp.asarray(group[:, None] == group[None, :])
-        support = jnp.any(same & pushes[None, :], -1)
+        others = ~jnp.eye(mode.shape[0], dtype=bool)
+        support = jnp.any(others & pushes[None, :], -1)
         new = jnp.where(tensile, jnp.where(hold & support, HOLD, OFF), mode)
         new = jnp.where((mode == HOLD) & ~support, OFF, new)
     else:

@@ -88,6 +88,17 @@ def solve_contacts(model, equations, state, params, dt, *, impulse=False, vn_tar
 
     init = (blank, state.contact_mode, state.contact_mode, state.contact_dir, jnp.asarray(False))
     (sol, mode, nxt, nsdir, _), _ = jax.lax.scan(one_pass, init, jnp.arange(N_PASSES))
+    if hold is not None:
+        # A HOLD the torques could not keep in the last pass: never integrate that
+        # solution; solve once more with those contacts released.
+        bad = jnp.any(mode == HOLD) & (sol.residual > HOLD_RESIDUAL)
+
+        def redo(_):
+            m = jnp.where(mode == HOLD, OFF, mode)
+            s2, n2, d2 = run(m, nsdir, engage=False)
+            return s2, m, jnp.where(n2 == HOLD, OFF, n2), d2
+
+        sol, mode, nxt, nsdir = jax.lax.cond(bad, redo, lambda _: (sol, mode, nxt, nsdir), None)
     settled = jnp.all(nxt == mode)
     return sol, inst, geom, jnp.where(settled, mode, nxt), nsdir, settled
 
@@ -124,7 +135,22 @@ def _isolate(model, bodies, acc, dt, crossing, g0):
 
 
 def _control_part(state):
-    return (state.actuated, state.slot_active, state.slot_data, state.cost_weight, state.slot_weight, state.control)
+    return (state.actuated, state.slot_active, state.slot_data, state.cost_weight, state.slot_weight, state.control,
+            state.contact_hold, state.contact_lift)
+
+
+def _retry(model, state, dist=None):
+    """The modes a step's passes start from: every HOLD retried as STICK (the point may
+    push again); a held point that touches the terrain (a support foot an impact unloaded)
+    tried as STICK; a point the controller wants lifted tried OFF."""
+    mode = jnp.where(state.contact_mode == HOLD, STICK, state.contact_mode)
+    if state.contact_hold is not None:
+        if dist is None:
+            dist = _distances(model, state.bodies)
+        mode = jnp.where(state.contact_hold & (mode == OFF) & (dist <= TOUCH_TOL), STICK, mode)
+    if state.contact_lift is not None:
+        mode = jnp.where(state.contact_lift, OFF, mode)
+    return eqx.tree_at(lambda s: s.contact_mode, state, mode)
 
 
 def contact_step(model, equations, state, params, dt, on_impact=None):
@@ -137,7 +163,7 @@ def contact_step(model, equations, state, params, dt, on_impact=None):
     the control state) governs the rest of the step. It must keep the state's structure.
     """
     # Every HOLD is retried as STICK first: the point may push again.
-    state = eqx.tree_at(lambda s: s.contact_mode, state, jnp.where(state.contact_mode == HOLD, STICK, state.contact_mode))
+    state = _retry(model, state)
     sol, inst0, geom0, mode, sdir, settled = solve_contacts(model, equations, state, params, dt)
     b0 = state.bodies
     end = advance(model, b0, sol.acc, dt)
@@ -176,7 +202,7 @@ def contact_step(model, equations, state, params, dt, on_impact=None):
         st_after = eqx.tree_at(lambda st: (st.bodies, st.t, st.contact_mode, st.contact_dir),
                                st_mid, (after, st_mid.t, post_mode, isdir))
         if on_impact is not None:
-            st_after = on_impact(st_after, hits)
+            st_after = _retry(model, on_impact(st_after, hits), geom.dist)
         rsol, _, _, rmode, rsdir, rsettled = solve_contacts(model, equations, st_after, params, h)
         final = advance(model, after, rsol.acc, h)
         return final, rmode, rsdir, rsol, hits, jnp.where(hits, s_star, 1.0), rsettled, _control_part(st_after)

@@ -39,6 +39,10 @@ class State(eqx.Module):
     slot_weight: Float[Array, " n_slots"] = None
     control: object = ()
     contact_hold: Bool[Array, " n_contacts"] = None  # a controller may HOLD these (`_contact`)
+    contact_lift: Bool[Array, " n_contacts"] = None  # a controller tries these OFF first (`_contact`)
+    # A deliberate disturbance (a push): force on each body's COM, world axes, N. Zero
+    # unless a caller sets it; recorded so it is never hidden (issue 5's --push).
+    external_force: Float[Array, "n_bodies 3"] = None
 
 
 def init_state(model: Model, equations: Equations | None = None, *, active: Iterable[str] = (),
@@ -78,6 +82,8 @@ def init_state(model: Model, equations: Equations | None = None, *, active: Iter
         contact_mode=jnp.zeros(model.n_contacts, jnp.int32),
         contact_dir=jnp.zeros((model.n_contacts, 3)),
         contact_hold=jnp.zeros(model.n_contacts, bool),
+        contact_lift=jnp.zeros(model.n_contacts, bool),
+        external_force=jnp.zeros((model.n_bodies, 3)),
         slot_weight=jnp.asarray(np.array([0.0 if w is None else w for w in
                                           (eqs.loose or (None,) * len(eqs.slots))], float)),
     )

@@ -106,9 +106,10 @@ def step(model: Model, state: State, dt, *, equations: Equations | None = None, 
                              f"(contacts are velocity-level hinges), not {integrator!r}")
         bodies, mode, sdir, sol, inst, ev, ctrl = contact_step(model, equations, state, params, dt, on_impact)
         joint_error = joint_rows(model, inst.kin)[2]
-        act, active, data, cw, sw, control = ctrl
+        act, active, data, cw, sw, control, hold, lift = ctrl
         state = dataclasses.replace(state, contact_mode=mode, contact_dir=sdir, actuated=act, slot_active=active,
-                                    slot_data=data, cost_weight=cw, slot_weight=sw, control=control)
+                                    slot_data=data, cost_weight=cw, slot_weight=sw, control=control,
+                                    contact_hold=hold, contact_lift=lift)
     else:
         advance = _euler if integrator == "euler" else _rk4
         bodies, sol, system = advance(model, equations, state, params, dt)
