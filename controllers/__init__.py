@@ -39,6 +39,7 @@ from ._algorithm import (
     lift_contacts as lift_contacts,
     new_unknown as new_unknown,
     on_ground as on_ground,
+    per_binding as per_binding,
     per_role as per_role,
     remove_equation as remove_equation,
     remove_equations as remove_equations,

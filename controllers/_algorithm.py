@@ -177,6 +177,12 @@ def on_ground(body) -> Predicate:
     return Predicate(fn, f"on_ground({body})", (body,))
 
 
+def per_binding(fn: Callable, label: str = "per_binding") -> Predicate:
+    """A predicate written for each role binding: `fn(roles)` returns `pred(ctx) -> bool`;
+    the live binding's is used."""
+    return Predicate(lambda c: _per_binding(c, lambda r: jnp.asarray(fn(r)(c), bool)), label)
+
+
 def event(name: str) -> Predicate:
     """A user event (`Controller.add_event`) fired in the step before (at its isolated time)."""
     def fn(c):

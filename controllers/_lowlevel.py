@@ -219,8 +219,10 @@ class QuinticEquation(Equation):
 
     def init_data(self, model, layout):
         z3 = jnp.zeros(3)
-        return {"target": z3, "target_vel": z3, "duration": jnp.asarray(0.5), "tracking": jnp.asarray(0.03),
-                "t0": jnp.asarray(0.0), "p0": z3, "v0": z3, "lift": jnp.asarray(0.0)}
+        def scalar(v):  # strongly typed, so a state restarted from a rollout's end does not retrace
+            return jnp.asarray(v, jnp.float64)
+        return {"target": z3, "target_vel": z3, "duration": scalar(0.5), "tracking": scalar(0.03),
+                "t0": scalar(0.0), "p0": z3, "v0": z3, "lift": scalar(0.0)}
 
     def check(self, model, layout):
         if not isinstance(self.point, (Point, COM)):

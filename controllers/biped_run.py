@@ -241,15 +241,23 @@ def _strong(tree):
 
 
 _COMPILED: dict = {}
+MAX_COMPILED = 4
 
 
 def _compiled_chunk(program, state, n, dt, params, pushes):
     """The compiled rollout of `n` steps (cached per program, size, dt, params, pushes)."""
-    key = (id(program), n, float(dt), params, pushes)
+    try:
+        hash(params)
+        pkey = params
+    except TypeError:  # array-valued parameters: one compile per object
+        pkey = ("id", id(params))
+    key = (id(program), n, float(dt), pkey, pushes)
     if key not in _COMPILED:
+        while len(_COMPILED) >= MAX_COMPILED:  # a tuning loop must not pile them up
+            _COMPILED.pop(next(iter(_COMPILED)))
         fn = jax.jit(lambda s: program.rollout(s, n, dt, params, pushes))
-        _COMPILED[key] = (program, fn.lower(state).compile())  # keeps the program alive with its id
-    return _COMPILED[key][1]
+        _COMPILED[key] = (program, params, fn.lower(state).compile())  # keeps what the ids name alive
+    return _COMPILED[key][-1]
 
 
 class _ProgressBar:
@@ -283,26 +291,35 @@ class _ProgressBar:
         self.stream.flush()
 
 
-def _check_chunk(model, rec, done: int, dt: float, state, limit: float):
-    """Raise `DivergenceError` at the first bad record of a chunk (record 0 = step `done`)."""
+def _first_bad(rec, limit: float) -> int | None:
+    """Index of the first record of a chunk with non-finite numbers or a joint constraint
+    error above `limit` (None: all good)."""
     arrays = [np.asarray(a) for a in (rec.pos, rec.quat, rec.vel, rec.omega)]
     finite = np.all([np.isfinite(a).all(axis=(1, 2)) for a in arrays], axis=0)
     err = np.asarray(rec.constraint_error)
     bad = ~finite | ~np.isfinite(err) | (err > limit)
-    if not bad.any():
-        return
-    k = int(np.argmax(bad))
+    return int(np.argmax(bad)) if bad.any() else None
+
+
+def _divergence(model, rec, k: int, done: int, dt: float, state, limit: float) -> DivergenceError:
+    """The error for bad record k of a chunk whose record 0 is step `done`: which step,
+    time, bodies and quantities (or joint)."""
     step = done + k
-    if not finite[k]:
+    finite = all(np.isfinite(np.asarray(a[k])).all() for a in (rec.pos, rec.quat, rec.vel, rec.omega))
+    if not finite:
         what = f"non-finite {_diagnose(model, rec, k)}"
     else:
+        err = float(np.asarray(rec.constraint_error[k]))
         kin = kinematics(model, BodyState(rec.pos[k], rec.quat[k], rec.vel[k], rec.omega[k]))
         gap = np.linalg.norm(np.asarray(kin.point_c - kin.point_p), axis=-1)
-        j = int(np.argmax(gap)) if len(gap) else 0
-        joint = f"; joint '{model.joint_names[j]}' anchors {gap[j]:.3g} m apart" if len(gap) else ""
-        what = f"joint constraint error {err[k]:.3g} (limit {limit:g}){joint}"
-    raise DivergenceError(f"the simulation diverged at step {step} (t = {step * dt:.4f} s): {what}",
-                          step=step, time=step * dt, state=state)
+        joint = ""
+        if len(gap):
+            j = int(np.argmax(gap))
+            joint = (f"; joint '{model.joint_names[j]}' ({model.body_names[model.joint_child[j]]}) anchors "
+                     f"{gap[j]:.3g} m apart")
+        what = f"joint constraint error {err:.3g} (limit {limit:g}){joint}"
+    return DivergenceError(f"the simulation diverged at step {step} (t = {step * dt:.4f} s): {what}",
+                           step=step, time=step * dt, state=state)
 
 
 def rollout_chunks(program, params, n_steps: int, dt: float, *, pushes: tuple = (), chunk: int = CHUNK_STEPS,
@@ -332,8 +349,18 @@ def rollout_chunks(program, params, n_steps: int, dt: float, *, pushes: tuple = 
         keep = min(c, n_steps - done)
         rec = jax.tree.map(lambda a, k=keep: a[: k + 1], rec)
         mach = np.asarray(mach)[: keep + 1]
-        _check_chunk(program.model, rec, done, dt, st, constraint_limit)
         first = 0 if not trajs else 1
+        bad = _first_bad(rec, constraint_limit)
+        if bad is not None:
+            err = _divergence(program.model, rec, bad, done, dt, st, constraint_limit)
+            # What went before the bad record, for the outputs of a diverged run.
+            parts = trajs + [jax.tree.map(lambda a, f=first, b=bad: a[f:b], rec)]
+            mparts = machines + [mach[first:bad]]
+            err.trajectory = jax.tree.map(lambda *a: jnp.concatenate(a), *parts)
+            err.machine = np.concatenate(mparts)
+            err.stats = {"compile_time": compile_time, "run_time": run_time,
+                         "wall_time": time.perf_counter() - t_start, "chunk": c}
+            raise err
         trajs.append(jax.tree.map(lambda a, f=first: a[f:], rec))
         machines.append(mach[first:])
         st = _strong(new)
@@ -376,6 +403,7 @@ def statistics_rows(model, program, metrics: dict) -> list[tuple[str, object]]:
         ("contact slots", model.n_contacts),
         ("steps", f"{m['n_steps']} of {m['dt']:g} s ({m['sim_time']:.2f} s simulated)"),
         ("fell", fall),
+        *([("DIVERGED", m["divergence"])] if m.get("diverged") else []),
         ("distance", _num(m["distance"], ".3f", " m")),
         ("mean speed", f"{_num(m['mean_speed'], '.3f', ' m/s')} (human walking: 1.2-1.4 m/s)"),
         ("heel strikes", m["steps"]),
@@ -446,8 +474,10 @@ def run_walk(seconds: float = 20.0, params=None, out=None, pushes: Sequence = ()
 
     **Returns:** `(traj, machine, metrics)`: the `Trajectory`, the machine states (T,
     n_machines) and the `gait_metrics` dict (with `algorithm`, `stairs`, `params` added).
-    Raises `DivergenceError` if the simulation blows up, `ParamsError` / `ValueError` for
-    bad arguments.
+    Raises `DivergenceError` if the simulation blows up (non-finite numbers, or a joint
+    constraint error above `EXPLODING_CONSTRAINT_ERROR`), after writing the outputs of the
+    steps before it (`metrics.json` then has `diverged: true` and the message in
+    `divergence`); `ParamsError` / `ValueError` for bad arguments.
     """
     from tuning.metrics import gait_metrics
 
@@ -471,14 +501,25 @@ def run_walk(seconds: float = 20.0, params=None, out=None, pushes: Sequence = ()
     bar = _ProgressBar(label, n_steps, dt) if progress else None
     on_compile = (lambda: bar.note(f"compiling the rollout ({_chunk_size(n_steps, chunk)} steps a chunk)...")) \
         if bar else None
-    traj, machine, stats = rollout_chunks(program, params, n_steps, dt, pushes=pushes, chunk=chunk, progress=bar,
-                                          phase_names=first, on_compile=on_compile)
+    diverged = None
+    try:
+        traj, machine, stats = rollout_chunks(program, params, n_steps, dt, pushes=pushes, chunk=chunk,
+                                              progress=bar, phase_names=first, on_compile=on_compile)
+    except DivergenceError as e:
+        if getattr(e, "trajectory", None) is None or len(e.machine) < 2:
+            raise
+        diverged, traj, machine, stats = e, e.trajectory, e.machine, e.stats
+        if bar:
+            bar.stream.write("\n" if bar.tty else "")
+            bar.note(f"{e}; keeping the {len(machine) - 1} steps before it")
     metrics = gait_metrics(model, traj, machine, names, stats["wall_time"], run_time=stats["run_time"],
                            compile_time=stats["compile_time"], pushes=pushes,
                            fall_height=getattr(params, "fall_height", None))
     metrics.update(algorithm=algorithm, program=(walking.climbing_program.__name__ if algorithm == "climb" and
                                                   hasattr(walking, "climbing_program") else "walking_program"),
-                   model=model.name, stairs=stairs, chunk=stats["chunk"], params=params_to_dict(params))
+                   model=model.name, stairs=stairs, chunk=stats["chunk"], params=params_to_dict(params),
+                   seconds_requested=n_steps * dt, diverged=diverged is not None,
+                   divergence=str(diverged) if diverged is not None else None)
     if out is not None:
         _write_outputs(files, model, traj, machine, names, pushes, params, metrics, force=force, fps=fps,
                        animation_seconds=animation_seconds, bar=bar)
@@ -486,7 +527,12 @@ def run_walk(seconds: float = 20.0, params=None, out=None, pushes: Sequence = ()
         print(f"newtonjax {label}: {model.name}, {metrics['program']}")
         print(statistics_table(statistics_rows(model, program, metrics)))
         if out is not None:
-            print(f"wrote {pathlib.Path(out)}/: {', '.join(sorted(p.name for p in files.values()))}")
+            print(f"wrote {pathlib.Path(out)}/: {', '.join(sorted(p.name for p in files.values()))}"
+                  + (" (up to the divergence)" if diverged is not None else ""))
+    if diverged is not None:
+        if out is not None:
+            diverged.args = (f"{diverged.args[0]} (the outputs up to it are in {out})",)
+        raise diverged
     return traj, machine, metrics
 
 

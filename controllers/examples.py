@@ -25,10 +25,11 @@ import numpy as np
 
 import newtonjax as nj
 from newtonjax import COM, BodyAccelerations, JointTorque, Point, Unknown
-from newtonjax._custom_types import Array, Float
+from newtonjax._custom_types import Scalar, Vec3
 
 from . import _algorithm as C
 from ._lowlevel import move_to_target, set_angle_with_pd
+
 
 def _array(x):
     # Strongly typed float64 leaves: parameters built from Python numbers and from arrays
@@ -43,9 +44,9 @@ class Figure1Params(eqx.Module):
     """Parameters of Figure 1: the COM acceleration f(time) is a circle in the y-z plane,
     `amplitude * (0, cos 2 pi nu t, sin 2 pi nu t)`, and Q's weight."""
 
-    amplitude: Float[Array, ""] = eqx.field(converter=_array, default=0.5)  # m/s^2
-    frequency: Float[Array, ""] = eqx.field(converter=_array, default=1.0)  # Hz
-    q_weight: Float[Array, ""] = eqx.field(converter=_array, default=1.0)
+    amplitude: Scalar = eqx.field(converter=_array, default=0.5)  # m/s^2
+    frequency: Scalar = eqx.field(converter=_array, default=1.0)  # Hz
+    q_weight: Scalar = eqx.field(converter=_array, default=1.0)
 
 
 def cm_accel(inst):
@@ -119,15 +120,15 @@ def figure1(model: nj.Model | None = None) -> C.Program:
 class ArmParams(eqx.Module):
     """Parameters of the planar-arm algorithm (`planar_arm_program`)."""
 
-    target_a: Float[Array, "3"] = eqx.field(converter=_array, default=(0.5, 0.0, -0.5))  # m, world
-    reach_duration: Float[Array, ""] = eqx.field(converter=_array, default=1.0)  # s
-    tracking: Float[Array, ""] = eqx.field(converter=_array, default=0.03)  # s, quintic's correction
-    arrive_tol: Float[Array, ""] = eqx.field(converter=_array, default=2e-3)  # m
-    arrive_speed: Float[Array, ""] = eqx.field(converter=_array, default=2e-2)  # m/s
-    hold_angle: Float[Array, ""] = eqx.field(converter=_array, default=-0.8)  # rad, elbow
-    hold_horizon: Float[Array, ""] = eqx.field(converter=_array, default=0.4)  # s, PD delta_time
-    shoulder_relax: Float[Array, ""] = eqx.field(converter=_array, default=1.0)  # weight on |shoulder torque|^2
-    swing_line_x: Float[Array, ""] = eqx.field(converter=_array, default=0.0)  # m: the counted crossings
+    target_a: Vec3 = eqx.field(converter=_array, default=(0.5, 0.0, -0.5))  # m, world
+    reach_duration: Scalar = eqx.field(converter=_array, default=1.0)  # s
+    tracking: Scalar = eqx.field(converter=_array, default=0.03)  # s, quintic's correction
+    arrive_tol: Scalar = eqx.field(converter=_array, default=2e-3)  # m
+    arrive_speed: Scalar = eqx.field(converter=_array, default=2e-2)  # m/s
+    hold_angle: Scalar = eqx.field(converter=_array, default=-0.8)  # rad, elbow
+    hold_horizon: Scalar = eqx.field(converter=_array, default=0.4)  # s, PD delta_time
+    shoulder_relax: Scalar = eqx.field(converter=_array, default=1.0)  # weight on |shoulder torque|^2
+    swing_line_x: Scalar = eqx.field(converter=_array, default=0.0)  # m: the counted crossings
 
 
 # The arm's end point: the far tip of the lower link (links 0.5 m, body z along the link).
@@ -214,5 +215,15 @@ def planar_arm(params: ArmParams | None = None, n_steps: int = 3000, dt: float =
     return program, final, traj, machine
 
 
-__all__ = ["ArmParams", "Figure1Params", "TIP", "arrived", "cm_accel", "draped_chain5", "figure1",
-           "planar_arm", "planar_arm_program", "swing_guard"]
+__all__ = [
+    "TIP",
+    "ArmParams",
+    "Figure1Params",
+    "arrived",
+    "cm_accel",
+    "draped_chain5",
+    "figure1",
+    "planar_arm",
+    "planar_arm_program",
+    "swing_guard",
+]

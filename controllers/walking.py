@@ -45,30 +45,28 @@ LEG_JOINTS = ("hip", "knee", "ankle", "toe")
 class WalkParams(eqx.Module):
     """Every number of the walking algorithm (a pytree: differentiable, vmappable, tunable)."""
 
-    speed: float = 0.7  # desired forward speed (m/s)
-    time_in_air: float = 0.38  # swing duration (s)
-    double_support: float = 0.1  # (s)
-    launch_time: float = 0.5  # weight shift before the first step (s)
-    swing_height: float = 0.06  # lift of the heel path's middle (m)
-    strike_speed: float = 0.2  # downward heel speed at the end of its path (m/s)
-    strike_pitch: float = 0.1  # toe-up angle of the swing foot at heel strike (rad)
-    heel_tracking: float = 0.04  # horizon of the correction toward the heel path (s)
-    torso_pitch: float = 0.04  # forward lean (rad)
-    torso_horizon: float = 0.25  # (s)
+    time_in_air: float = 0.6  # swing duration (s)
+    double_support: float = 0.2  # least time in double support (s)
+    max_double: float = 3.0  # longest double support before the next swing anyway (s)
+    launch_time: float = 2.0  # weight shift onto the first stance foot (s)
+    step_length: float = 0.2  # swing heel lands this far ahead of the stance heel (m)
+    swing_height: float = 0.05  # lift of the heel path's middle (m)
+    strike_speed: float = 0.05  # downward heel speed at the end of its path (m/s)
+    strike_pitch: float = 0.0  # toe-up angle of the swing foot during swing (rad)
+    heel_tracking: float = 0.05  # horizon of the correction toward the heel path (s)
+    torso_pitch: float = 0.0  # forward lean (rad)
+    torso_horizon: float = 0.3  # (s)
     stance_knee: float = 0.0  # stance knee angle relative to the standing pose (rad)
     knee_horizon: float = 0.3
-    foot_horizon: float = 0.12
-    toe_horizon: float = 0.12
-    height_drop: float = 0.02  # COM height below the standing one (m)
-    height_horizon: float = 0.5
-    place_kv: float = 0.3  # foot placement: x = x_com + place_kv vx + place_dx (s)
-    place_dx: float = 0.0
-    place_kvy: float = 0.33  # foot placement sideways: y = y_com +- step_width + place_kvy vy
-    step_width: float = 0.08  # lateral foot offset from the COM (m)
-    balance_kv: float = 2.0  # Kv of F forward (1/s)
-    balance_kp_y: float = 4.0  # Kp, Kv of F sideways
-    balance_kv_y: float = 4.0
-    lateral_shift: float = 0.4  # fraction of the way to the stance foot y_ref sits
+    foot_horizon: float = 0.15
+    toe_horizon: float = 0.15
+    height_drop: float = 0.06  # COM height below the standing one (m)
+    height_horizon: float = 0.6
+    balance_kp: float = 4.0  # F = Kp (support - com) - Kv v  (1/s^2, 1/s)
+    balance_kv: float = 4.0
+    support_x: float = 0.02  # the support point sits this far ahead of the ankle (m)
+    shift_tol: float = 0.04  # COM this close to the landed foot's support point (m) ...
+    shift_speed: float = 0.05  # ... and this slow (m/s) starts the next swing
     w_torso: float = 100.0
     w_heel: float = 100.0
     w_foot: float = 30.0
@@ -79,7 +77,8 @@ class WalkParams(eqx.Module):
     w_torque: float = 1e-6
     w_force: float = 1e-7
     w_accel: float = 1e-2
-    w_down: float = 30.0
+    w_down: float = 0.0  # stance heel kept down (loose; its contacts normally do it)
+    w_land: float = 30.0  # landed heel pressed down in double support
     fall_height: float = 0.7  # torso COM height below which the figure has fallen (m)
 
 
@@ -99,44 +98,50 @@ def walking_controller(model: Model) -> A.Controller:
     com = COM()
     ctl = A.Controller(model, roles={"swing": ("right", "left"), "stance": ("left", "right")})
 
-    def foot_y(inst, side):
-        return inst.kin.pos[model.body_index(f"{side}_foot"), 1]
+    ankle_joint = {s: model.joint_index(f"{s}_ankle") for s in SIDES}
+    foot_body = {s: model.body_index(f"{s}_foot") for s in SIDES}
 
-    def balance(inst, y_ref):
+    def ankle_xy(inst, side):
+        return inst.kin.point_c[ankle_joint[side], :2]
+
+    def balance(inst, target):
+        # Figure 8's balance term F: the COM's horizontal acceleration toward `target`
+        # (critically damped with balance_kp, balance_kv), with no velocity wanted there.
         p = inst.params
-        v = com.rate(inst)
-        y = com.value(inst)[1]
-        return jnp.stack([p.balance_kv * (p.speed - v[0]), p.balance_kp_y * (y_ref - y) - p.balance_kv_y * v[1]])
+        c, v = com.value(inst)[:2], com.rate(inst)[:2]
+        return p.balance_kp * (target - c) - p.balance_kv * v
 
-    def single(r):
-        def rhs(inst):  # y_ref: lateral_shift of the way from between the feet to the stance foot
-            ys, yw = foot_y(inst, r.stance), foot_y(inst, r.swing)
-            return balance(inst, 0.5 * (ys + yw) + inst.params.lateral_shift * 0.5 * (ys - yw))
+    def support_point(inst, side):
+        return ankle_xy(inst, side) + jnp.stack([inst.params.support_x, 0.0])
+
+    def single(r):  # in single support the COM stays over the stance foot
+        def rhs(inst):
+            return balance(inst, support_point(inst, r.stance))
         return loose(LinearEquation("balance-single", ((1.0, Components(com, (0, 1))),), rhs), 3.0)
 
-    def double(inst):
-        return balance(inst, 0.5 * (foot_y(inst, "left") + foot_y(inst, "right")))
-
-    # The heel sits this far behind the ankle (x, standing pose).
-    ankle = {s: np.asarray(model.anchor_child)[model.joint_index(f"{s}_ankle")] for s in SIDES}
-    heel_behind = {s: float(ankle[s][0] - heels[s][0]) for s in SIDES}
+    def double(r):  # in double support it moves over the foot that just landed
+        def rhs(inst):
+            return balance(inst, support_point(inst, r.swing))
+        return loose(LinearEquation("balance-double", ((1.0, Components(com, (0, 1))),), rhs), 3.0)
 
     def placement(r):
-        side = 1.0 if r.swing == "left" else -1.0
+        lane = float(np.asarray(model.init_pos)[foot_body[r.swing], 1])
 
         def target(inst):
-            # The ankle lands half a nominal step ahead of the COM, corrected by the speed
-            # error (slower than wanted: a shorter step, so the figure tips forward).
+            # The swing heel lands a step length ahead of the stance heel, in its own lane.
             p = inst.params
-            c, v = com.value(inst), com.rate(inst)
-            half_step = 0.5 * p.speed * (p.time_in_air + p.double_support)
-            x = c[0] + half_step + p.place_kv * (v[0] - p.speed) + p.place_dx - heel_behind[r.swing]
-            y = c[1] + side * p.step_width + p.place_kvy * v[1]
-            return jnp.stack([x, y, 0.0])
+            stance_heel = Point(f"{r.stance}_foot", heels[r.stance]).value(inst)
+            return jnp.stack([stance_heel[0] + p.step_length, lane, 0.0])
         return target
 
+    def shifted(r):  # the COM has arrived over the landed foot and nearly stopped
+        def fn(c):
+            d = com.value(c.inst)[:2] - support_point(c.inst, r.swing)
+            return (jnp.linalg.norm(d) < c.params.shift_tol) & (jnp.linalg.norm(com.rate(c.inst)[:2]) < c.params.shift_speed)
+        return fn
+
     ctl.equation(A.per_role("balance-single", single))
-    ctl.equation(loose(LinearEquation("balance-double", ((1.0, Components(com, (0, 1))),), double), 3.0))
+    ctl.equation(A.per_role("balance-double", double))
     ctl.equation(loose(orient_with_pd("torso-orientation", "torso"), 100.0))
     ctl.equation(loose(PDEquation("com-height", Components(com, (2,)), None, 0.5), 10.0))
     ctl.equation(A.per_role("swing-heel", lambda r: loose(move_to_target(
@@ -178,7 +183,7 @@ def walking_controller(model: Model) -> A.Controller:
         A.add_equation("swing-heel", duration=P(lambda p: p.time_in_air), lift=P(lambda p: p.swing_height),
                        target_vel=P(lambda p: jnp.array([0.0, 0.0, -p.strike_speed])),
                        tracking=P(lambda p: p.heel_tracking), weight=P(lambda p: p.w_heel)),
-        A.add_equation("swing-foot", target=jnp.array([1.0, 0.0, 0.0, 0.0]), horizon=P(lambda p: p.foot_horizon),
+        A.add_equation("swing-foot", target=P(lambda p: _pitch_quat(-p.strike_pitch)), horizon=P(lambda p: p.foot_horizon),
                        weight=P(lambda p: p.w_foot)),
         A.add_equation("swing-toe", target=jnp.zeros(1), horizon=P(lambda p: p.toe_horizon), weight=P(lambda p: p.w_toe)),
         A.remove_equation("balance-double", "swing-heel-down"),
@@ -190,7 +195,9 @@ def walking_controller(model: Model) -> A.Controller:
         knee,
     ]
     fallen = A.Predicate(lambda c: c.inst.kin.pos[torso, 2] < c.params.fall_height, "torso-below-fall-height")
-    strike = A.hits_ground("{swing}_foot") | A.hits_ground("{swing}_toe")
+    # A strike counts once the foot has been on its way a while (a foot lifting off can
+    # touch again in its first instants).
+    strike = (A.hits_ground("{swing}_foot") | A.hits_ground("{swing}_toe")) & A.after(lambda c: 0.3 * c.params.time_in_air)
 
     walk = ctl.machine("walk", "START")
     walk.transition("START", "LAUNCH", A.TRUE, [
@@ -206,13 +213,13 @@ def walking_controller(model: Model) -> A.Controller:
         A.set_data("swing-foot", target=jnp.array([1.0, 0.0, 0.0, 0.0])),
         A.add_equation("balance-double", weight=P(lambda p: p.w_balance)),
         A.add_equation("swing-heel-down", target=jnp.zeros(1), horizon=P(lambda p: p.foot_horizon),
-                       weight=P(lambda p: p.w_down)),
+                       weight=P(lambda p: p.w_land)),
     ])
-    # The next swing starts once the landed foot is flat (its toe down too) and the double
-    # support has lasted its time (or at the latest after the time in air).
+    # The next swing starts once the landed foot is flat and the weight is over it (a
+    # predicate on the world state), or at the latest after max_double.
     flat = A.on_ground("{swing}_toe") & A.on_ground("{swing}_foot")
-    walk.transition("DOUBLE-SUPPORT", "SWING",
-                    (A.after(lambda c: c.params.double_support) & flat) | A.after(lambda c: c.params.time_in_air),
+    ready = A.after(lambda c: c.params.double_support) & flat & A.per_binding(shifted)
+    walk.transition("DOUBLE-SUPPORT", "SWING", ready | A.after(lambda c: c.params.max_double),
                     [A.swap_roles(), *swing_start])
     for s in ("LAUNCH", "SWING", "DOUBLE-SUPPORT"):
         walk.transition(s, "FALLEN", fallen, [A.remove_equation(

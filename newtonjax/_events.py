@@ -88,17 +88,18 @@ def solve_contacts(model, equations, state, params, dt, *, impulse=False, vn_tar
 
     init = (blank, state.contact_mode, state.contact_mode, state.contact_dir, jnp.asarray(False))
     (sol, mode, nxt, nsdir, _), _ = jax.lax.scan(one_pass, init, jnp.arange(N_PASSES))
-    if hold is not None:
-        # A HOLD the torques could not keep in the last pass: never integrate that
-        # solution; solve once more with those contacts released.
-        bad = jnp.any(mode == HOLD) & (sol.residual > HOLD_RESIDUAL)
+    # The passes did not settle (the last one still found a contact that pulls or leaves
+    # its cone), or a HOLD could not be kept: never integrate that solution. Solve once
+    # more with the last pass's releases (and those HOLDs off); this pass only releases.
+    failed_hold = (jnp.any(mode == HOLD) & (sol.residual > HOLD_RESIDUAL)) if hold is not None else False
+    bad = jnp.any(nxt != mode) | failed_hold
 
-        def redo(_):
-            m = jnp.where(mode == HOLD, OFF, mode)
-            s2, n2, d2 = run(m, nsdir, engage=False)
-            return s2, m, jnp.where(n2 == HOLD, OFF, n2), d2
+    def redo(_):
+        m = jnp.where(failed_hold & (mode == HOLD), OFF, nxt)
+        s2, n2, d2 = run(m, nsdir, engage=False)
+        return s2, m, n2, d2
 
-        sol, mode, nxt, nsdir = jax.lax.cond(bad, redo, lambda _: (sol, mode, nxt, nsdir), None)
+    sol, mode, nxt, nsdir = jax.lax.cond(bad, redo, lambda _: (sol, mode, nxt, nsdir), None)
     settled = jnp.all(nxt == mode)
     return sol, inst, geom, jnp.where(settled, mode, nxt), nsdir, settled
 

@@ -8,10 +8,15 @@ traceback is shown only with `--debug`.
 from __future__ import annotations
 
 import argparse
+import difflib
+import json
+import math
+import pathlib
 import sys
 import time
 
 EXIT_USAGE, EXIT_DIVERGED = 2, 3
+EXIT_OUT_OF_BOUNDS = 1
 
 
 class UserError(Exception):
@@ -64,7 +69,7 @@ def _cmd_simulate(args) -> int:
     model = nj.load_model(args.model)
     state = nj.init_state(model)
     t0 = time.perf_counter()
-    final, traj, stats = simulate(model, state, args.seconds, args.dt, integrator=args.integrator,
+    _final, traj, stats = simulate(model, state, args.seconds, args.dt, integrator=args.integrator,
                                   progress=_progress_printer(f"simulate {model.name}"))
     wall = time.perf_counter() - t0
     nj.save_trajectory(args.out, model, traj, force=args.force)
@@ -81,12 +86,12 @@ def _cmd_simulate(args) -> int:
         ("bodies", model.n_bodies),
         ("joints", f"{model.n_joints} ({model.n_dof} degrees of freedom)"),
         ("unknowns", eqs.layout.n_x),
-        ("equations active", f"{n_rows} (Newton-Euler {6 * model.n_bodies}, joints {6 * model.n_joints}, "
-                             f"contacts {3 * model.n_contacts})"),
+        ("equations active", (f"{n_rows} (Newton-Euler {6 * model.n_bodies}, joints {6 * model.n_joints}, "
+                              f"contacts {3 * model.n_contacts})")),
         ("steps", f"{stats['n_steps']} of {args.dt:g} s ({args.integrator})"),
         ("contact slots", model.n_contacts),
-        ("events", f"{len(events)} ({sum(e['kind'] == 'touchdown' for e in events)} touch-downs, "
-                   f"{sum(e['kind'] == 'release' for e in events)} releases)"),
+        ("events", (f"{len(events)} ({sum(e['kind'] == 'touchdown' for e in events)} touch-downs, "
+                    f"{sum(e['kind'] == 'release' for e in events)} releases)")),
         ("active-set passes unsettled", f"{int(np.sum(~np.asarray(traj.settled)))} steps"),
         ("max solver residual", f"{float(np.max(traj.residual)):.3e}"),
         ("max constraint error", f"{float(np.max(traj.constraint_error)):.3e}"),
@@ -97,6 +102,193 @@ def _cmd_simulate(args) -> int:
     ]))
     print(f"wrote {args.out}" + (f" and {args.plot}" if args.plot else ""))
     return 0
+
+
+# --- walk, climb, check-gait (issue 5) ---
+
+def _walk_common(args, stairs, algorithm: str) -> int:
+    from controllers.biped_run import parse_push, run_walk
+
+    if args.seconds <= 0:
+        raise UserError(f"--seconds must be positive, got {args.seconds}")
+    if args.dt <= 0:
+        raise UserError(f"--dt must be positive, got {args.dt}")
+    try:
+        pushes = tuple(parse_push(p) for p in (args.push or ()))
+    except ValueError as e:
+        raise UserError(f"--push: {e}") from None
+    run_walk(seconds=args.seconds, params=args.params, out=args.out, pushes=pushes, stairs=stairs, dt=args.dt,
+             progress=True, animate=not args.no_animation, force=args.force, algorithm=algorithm, fps=args.fps,
+             animation_seconds=args.animation_seconds)
+    return 0
+
+
+def _cmd_walk(args) -> int:
+    stairs = None
+    given = [n for n in ("steps", "rise", "run") if getattr(args, n) is not None]
+    if args.stairs_at is not None:
+        stairs = {"start": args.stairs_at, "steps": 8 if args.steps is None else args.steps,
+                  "rise": 0.15 if args.rise is None else args.rise, "run": 0.30 if args.run is None else args.run}
+        _check_stairs_args(stairs)
+    elif given:
+        raise UserError(f"--{' --'.join(given)} describe a staircase: give --stairs-at X too (or use `newtonjax climb`)")
+    return _walk_common(args, stairs, "walk")
+
+
+def _check_stairs_args(stairs):
+    if stairs["steps"] < 1:
+        raise UserError(f"--steps must be at least 1, got {stairs['steps']}")
+    for k in ("rise", "run"):
+        if not stairs[k] > 0:
+            raise UserError(f"--{k} must be positive, got {stairs[k]}")
+
+
+def _cmd_climb(args) -> int:
+    stairs = {"start": args.stairs_at, "steps": args.steps, "rise": args.rise, "run": args.run}
+    _check_stairs_args(stairs)
+    return _walk_common(args, stairs, "climb")
+
+
+def split_bounds(argv: list[str]) -> tuple[list[str], list[tuple[str, str, str]]]:
+    """Take check-gait's generic `--max-KEY VALUE` / `--min-KEY VALUE` (or `=VALUE`) out of
+    the arguments after `check-gait`: returns (the other arguments, [(max|min, key, value)])."""
+    if "check-gait" not in argv:
+        return argv, []
+    i = argv.index("check-gait") + 1
+    rest, bounds = argv[:i], []
+    tokens = argv[i:]
+    k = 0
+    while k < len(tokens):
+        tok = tokens[k]
+        kind = tok[2:5] if tok.startswith(("--max-", "--min-", "--max_", "--min_")) else None
+        if kind is None:
+            rest.append(tok)
+            k += 1
+            continue
+        name, eq, value = tok[6:].partition("=")
+        if not eq:
+            if k + 1 >= len(tokens):
+                raise UserError(f"{tok} needs a value")
+            value = tokens[k + 1]
+            k += 1
+        if not name:
+            raise UserError(f"{tok}: name a metric, e.g. --{kind}-distance 5")
+        bounds.append((kind, name.replace("-", "_"), value))
+        k += 1
+    return rest, bounds
+
+
+def _metrics_path(target) -> pathlib.Path:
+    path = pathlib.Path(target)
+    return path / "metrics.json" if path.is_dir() or path.suffix != ".json" else path
+
+
+def load_metrics(target) -> tuple[pathlib.Path, dict]:
+    """metrics.json of a run folder (or the file itself); UserError naming it if missing or invalid."""
+    path = _metrics_path(target)
+    if not path.exists():
+        raise UserError(f"{path}: no such file (write it with `newtonjax walk --out {path.parent}`)")
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise UserError(f"{path}: not valid JSON: {e.msg} at line {e.lineno}, column {e.colno}") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise UserError(f"{path}: cannot read it ({e})") from None
+    if not isinstance(data, dict):
+        raise UserError(f"{path}: not a metrics file (a JSON object of metric: value), but a JSON {type(data).__name__}")
+    return path, data
+
+
+def _metric_value(path, data, key):
+    """The number a bound compares: bools as 0/1, a missing time_to_fall (no fall) as +inf,
+    None for a metric without a value."""
+    numeric = sorted(k for k, v in data.items() if isinstance(v, (int, float)) or v is None)
+    if key not in data:
+        close = difflib.get_close_matches(key, numeric, n=3, cutoff=0.6)
+        hint = f"; did you mean {' or '.join(repr(c) for c in close)}?" if close else ""
+        raise UserError(f"{path}: no metric '{key}'{hint} (numeric metrics: {', '.join(numeric)})")
+    v = data[key]
+    if v is None:
+        return math.inf if key == "time_to_fall" else None
+    if isinstance(v, bool):
+        return int(v)
+    if not isinstance(v, (int, float)):
+        raise UserError(f"{path}: metric '{key}' is not a number ({type(v).__name__}): it cannot take a bound")
+    return v
+
+
+def _fmt(v, unit=""):
+    if v is None:
+        return "n/a"
+    if isinstance(v, bool):
+        return str(v).lower()
+    if isinstance(v, float):
+        text = "inf" if math.isinf(v) else f"{v:.6g}"
+    else:
+        text = str(v)
+    return f"{text} {unit}".strip()
+
+
+def _cmd_check_gait(args) -> int:
+    path, data = load_metrics(args.dir)
+    units = data.get("units") if isinstance(data.get("units"), dict) else {}
+    checks = []  # (metric, shown value, bound text, ok)
+    if data.get("diverged"):  # a run that blew up never passes
+        checks.append(("diverged", "true", "== false (always checked)", False))
+    if args.no_fall:
+        if "fell" not in data:
+            raise UserError(f"{path}: no metric 'fell' (needed by --no-fall)")
+        fell = data["fell"]
+        note = f" (at t = {_fmt(data.get('time_to_fall'))} s)" if fell and data.get("time_to_fall") is not None else ""
+        checks.append(("fell", _fmt(fell) + note, "== false", fell is False or fell == 0))
+    for kind, key, raw in args.bounds:
+        try:
+            bound = float(raw)
+        except ValueError:
+            raise UserError(f"--{kind}-{key.replace('_', '-')}: the bound must be a number, got {raw!r}") from None
+        value = _metric_value(path, data, key)
+        unit = units.get(key, "") if isinstance(units.get(key, ""), str) else ""
+        op = "<=" if kind == "max" else ">="
+        ok = value is not None and (value <= bound if kind == "max" else value >= bound)
+        shown = _fmt(data[key], unit) if value is not None else "n/a (no value)"
+        if key == "time_to_fall" and data[key] is None:
+            shown = "none (no fall)"
+        checks.append((key, shown, f"{op} {bound:g}", ok))
+    print(f"check-gait {path}")
+    if not checks:
+        numeric = {k: v for k, v in data.items() if isinstance(v, (int, float, bool)) or v is None}
+        width = max((len(k) for k in numeric), default=6)
+        for k, v in numeric.items():
+            print(f"  {k:<{width}}  {_fmt(v, units.get(k, '') if isinstance(units.get(k, ''), str) else '')}")
+        print("no bounds given (--no-fall, --min-KEY VALUE, --max-KEY VALUE): nothing to check")
+        return 0
+    w = [max(len(c[i]) for c in checks + [("metric", "value", "bound", True)]) for i in range(3)]
+    print(f"  {'metric':<{w[0]}}  {'value':<{w[1]}}  {'bound':<{w[2]}}  verdict")
+    for name, shown, bound, ok in checks:
+        print(f"  {name:<{w[0]}}  {shown:<{w[1]}}  {bound:<{w[2]}}  {'ok' if ok else 'OUT OF BOUNDS'}")
+    failed = [c[0] for c in checks if not c[3]]
+    if failed:
+        print(f"{len(failed)} of {len(checks)} checks failed: {', '.join(failed)}")
+        return EXIT_OUT_OF_BOUNDS
+    print(f"all {len(checks)} checks passed")
+    return 0
+
+
+def _add_run_options(s, out_default: str):
+    s.add_argument("--seconds", type=float, default=20.0, help="simulated time (s), default 20")
+    s.add_argument("--dt", type=float, default=1e-3, help="step (s), default 0.001")
+    s.add_argument("--params", metavar="FILE.json",
+                   help="JSON object of parameter overrides (names of controllers.walking.WalkParams)")
+    s.add_argument("--out", default=out_default, metavar="DIR",
+                   help=f"output folder (default {out_default}): metrics.json, trajectory.npz, params.json, "
+                        "summary.png and the animation")
+    s.add_argument("--push", action="append", metavar="TIME,FX,FY,FZ,DURATION",
+                   help="an external force (N) on the torso from TIME for DURATION (s), e.g. 5,0,300,0,0.2; "
+                        "repeatable; add ,BODY for another body")
+    s.add_argument("--no-animation", action="store_true", help="do not draw the animation (faster)")
+    s.add_argument("--fps", type=float, default=25, help="animation frames per second (default 25)")
+    s.add_argument("--animation-seconds", type=float, metavar="S", help="animate only the first S seconds")
+    s.add_argument("--force", action="store_true", help="overwrite existing outputs")
 
 
 def _cmd_examples(args) -> int:
@@ -124,16 +316,52 @@ def build_parser() -> argparse.ArgumentParser:
 
     e = sub.add_parser("examples", help="list the bundled example models")
     e.set_defaults(func=_cmd_examples)
+
+    w = sub.add_parser("walk", help="the biped's walking algorithm: run it and write metrics, trajectory, animation")
+    _add_run_options(w, "out/walk")
+    w.add_argument("--stairs-at", type=float, metavar="X", help="put a staircase with its first step's edge at x = X (m)")
+    w.add_argument("--steps", type=int, help="stairs: number of steps (default 8)")
+    w.add_argument("--rise", type=float, help="stairs: step height (m, default 0.15)")
+    w.add_argument("--run", type=float, help="stairs: step depth (m, default 0.30)")
+    w.set_defaults(func=_cmd_walk)
+
+    c = sub.add_parser("climb", help="the biped on a staircase starting 1 m ahead (the climbing algorithm)")
+    _add_run_options(c, "out/climb")
+    c.add_argument("--steps", type=int, default=8, help="number of steps (default 8)")
+    c.add_argument("--rise", type=float, default=0.15, help="step height (m, default 0.15)")
+    c.add_argument("--run", type=float, default=0.30, help="step depth (m, default 0.30)")
+    c.add_argument("--stairs-at", type=float, default=1.0, metavar="X", help="x of the first step's edge (m, default 1.0)")
+    c.set_defaults(func=_cmd_climb)
+
+    g = sub.add_parser("check-gait", help="check a run's metrics.json against bounds (exit 1 when out of bounds)",
+                       usage="newtonjax check-gait DIR [--no-fall] [--min-KEY VALUE] [--max-KEY VALUE] ...",
+                       description="Check DIR/metrics.json against bounds. Any numeric metric takes "
+                                   "--min-KEY VALUE and --max-KEY VALUE (dashes or underscores), e.g. "
+                                   "--min-distance 5 --max-foot-slip 1e-3 --max-max-tensile-contact-force 1e-6. "
+                                   "A run that diverged (diverged: true) always fails. "
+                                   "Exit 0 when every check passes, 1 when one is out of bounds, 2 for a "
+                                   "missing or invalid metrics.json or an unknown metric.")
+    g.add_argument("dir", metavar="DIR", help="a run's output folder (or its metrics.json)")
+    g.add_argument("--no-fall", action="store_true", help="require fell == false")
+    g.set_defaults(func=_cmd_check_gait, bounds=[])
     return p
 
 
 def main(argv=None) -> int:
     """Entry point of the `newtonjax` console script."""
     parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        argv, bounds = split_bounds(argv)
+    except UserError as err:
+        print(f"newtonjax: error: {err}", file=sys.stderr)
+        return EXIT_USAGE
     args = parser.parse_args(argv)
+    if bounds:
+        args.bounds = bounds
     try:
         return args.func(args)
-    except Exception as err:  # noqa: BLE001 - every failure gets a readable line
+    except Exception as err:  # every failure gets a readable line
         if args.debug:
             raise
         from newtonjax import ModelError, OutputExistsError

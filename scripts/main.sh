@@ -1,9 +1,8 @@
 #!/usr/bin/env bash
-# The main job: set up, then simulate and write results into out/.
-# (Until the biped lands this runs the bundled passive examples; the command stays.)
+# The main job: set up, then run the biped's 20 s walk and write its results into out/walk
+# (metrics.json, trajectory.npz, params.json, summary.png, walk.gif; see README "Command line").
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 mkdir -p out
-.venv/bin/newtonjax simulate double_pendulum --seconds 10 --out out/double_pendulum.npz --plot out/double_pendulum.png --force
-.venv/bin/newtonjax simulate tree9 --seconds 20 --out out/tree9.npz --plot out/tree9.png --force
+.venv/bin/newtonjax walk --seconds 20 --out out/walk --force

@@ -13,12 +13,12 @@ import sys
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from scipy.spatial.transform import Rotation  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from scipy.spatial.transform import Rotation
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
-import controllers.examples as ex  # noqa: E402
+import controllers.examples as ex
 
 
 def end_point(model, traj):
@@ -71,7 +71,7 @@ def plot(program, traj, machine, params, path):
     fired = np.nonzero(np.asarray(traj.event_fired)[:, 0])[0]
     for i in fired:
         a.axvline(np.asarray(traj.event_time)[i, 0], color="C3", lw=0.8, alpha=0.6)
-    a.set(xlabel="t (s)", ylabel="swings", title="machine 'counter': variable 'swings' (red: isolated event times)")
+    a.set(xlabel="t (s)", ylabel="swings", title="machine 'counter': 'swings' (red: event times)")
 
     fig.suptitle("planar arm: move_to_target A, then set_angle_with_pd on the elbow; a second machine counts swings")
     fig.savefig(path, dpi=110)
@@ -85,7 +85,7 @@ def main(argv=None):
     parser.add_argument("--dt", type=float, default=1e-3)
     args = parser.parse_args(argv)
     params = ex.ArmParams()
-    program, final, traj, machine = ex.planar_arm(params, n_steps=int(round(args.seconds / args.dt)), dt=args.dt)
+    program, final, traj, machine = ex.planar_arm(params, n_steps=round(args.seconds / args.dt), dt=args.dt)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     plot(program, traj, machine, params, args.out)
     swings = int(final.control.vars[program.var_names.index("swings")])

@@ -12,13 +12,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from bank import box_inertia
 from scipy.spatial.transform import Rotation
 
 import controllers as C
 import controllers.examples as ex
 import newtonjax as nj
-from bank import box_inertia
-from newtonjax import BodySpec, COM, JointAngle, JointSpec, ModelSpec, Point
+from newtonjax import COM, BodySpec, JointAngle, JointSpec, ModelSpec, Point
 from newtonjax._assembly import make_instant
 from newtonjax._equations import FIGURE3_FACTOR, TRUE_ONE_PERCENT_FACTOR
 
@@ -107,7 +107,7 @@ def test_position_and_orientation_pd_follow_closed_form_on_free_body(free_body):
     err = (Rotation.from_quat(q[:, [1, 2, 3, 0]]) * Rotation.from_quat(q_d[[1, 2, 3, 0]]).inv()).as_rotvec()
     np.testing.assert_allclose(err, critically_damped(t, -theta * axis, 0.0, tau), rtol=0, atol=1e-6 * theta)
     # Figure 3's horizon: the envelope is 1% at delta_time, the error from rest 5.6%.
-    k = int(round(FREE_DELTA / FREE_DT))
+    k = round(FREE_DELTA / FREE_DT)
     assert abs(np.linalg.norm(err[k]) / theta - (1 - np.log(0.01)) * 0.01) < 1e-6
 
 
@@ -165,7 +165,7 @@ def test_set_angle_with_pd_follows_closed_form_on_chain(elbow_rk4, name, factor,
     # less. 1e-6 rad leaves a margin of a few.
     np.testing.assert_allclose(q, want, rtol=0, atol=1e-6)
     np.testing.assert_allclose(np.asarray(traj.joint_q)[:, ARM.joint_index("shoulder"), 0], 0.0, atol=1e-7)
-    k = int(round(ELBOW_DELTA / 1e-3))
+    k = round(ELBOW_DELTA / 1e-3)
     assert abs((ELBOW_TARGET - q[k]) / ELBOW_TARGET - at_delta) < 1e-5
 
 
@@ -195,11 +195,14 @@ BOX_TOP = BOX[0][2] + BOX[1][2] / 2
 
 
 def _path_data(eq, duration=1.0):
-    st = nj.init_state(ARM)
-    inst = make_instant(ARM, nj.empty_equations(ARM), st)
-    data = eq.init_data(ARM, None)
-    data = {**data, "target": jnp.array([0.5, 0.0, -0.5]), "duration": jnp.asarray(duration)}
-    return eq.start(inst, data)
+    """The data `eq.start` sets when switched on at the arm's t = 0 pose (jitted: eager
+    dispatch of the 49-sample lift search is slow)."""
+    @jax.jit
+    def start(st):
+        inst = make_instant(ARM, nj.empty_equations(ARM), st)
+        data = {**eq.init_data(ARM, None), "target": jnp.array([0.5, 0.0, -0.5]), "duration": jnp.asarray(duration)}
+        return eq.start(inst, data)
+    return start(nj.init_state(ARM))
 
 
 def test_quintic_path_with_lift_keeps_boundary_conditions_and_clears_box():
@@ -250,7 +253,7 @@ def test_figure1_com_acceleration_is_f_of_time(figure1, amplitude):
     program = figure1
     params = ex.Figure1Params(amplitude=amplitude, frequency=1.5)
     dt, n = 1e-3, 400
-    final, traj, machine = program.rollout(program.init_state(), n, dt, params)
+    _final, traj, machine = program.rollout(program.init_state(), n, dt, params)
     assert program.state_names("figure1")[int(machine[-1, 0])] == "CM-ACCEL"
     m = np.asarray(program.model.mass)
     com = np.einsum("b,tbi->ti", m / m.sum(), np.asarray(traj.pos))
@@ -340,8 +343,9 @@ def test_arm_reaches_target_then_holds_elbow_and_counts(arm_runs, b):
         (np.linalg.norm(tip_vel, axis=1) < float(p.arrive_speed))
     assert np.argmax(ok) == k
     # HOLD: the elbow follows the critically damped law from where it was. Semi-implicit
-    # Euler is first order: each step runs ahead by about a dt^2 / 2, so the gap grows to
-    # ~ (dt / tau) |e0| / e (0.3 * 1.1 rad * 2 ms / 65 ms for set 1); 2e-2 rad bounds both.
+    # Euler is first order: each step runs ahead by about a dt^2 / 2, and the gap peaks
+    # near (dt / tau) |e0| / e, 0.012 rad for set 1 (dt / tau = 0.031, |e0| = 1.1 rad,
+    # 0.0104 observed); 2e-2 rad bounds both sets.
     j = ARM.joint_index("elbow")
     q = traj.joint_q[:, j, 0]
     tau = FIGURE3_FACTOR * float(p.hold_horizon)
@@ -399,6 +403,7 @@ def composition():
                            horizon=lambda c: c.params.horizon)])
     program = ctl.build()
     step = eqx.filter_jit(program.step)
+    elbow_angle = jax.jit(lambda s: JointAngle("elbow").value(make_instant(ARM, program.equations, s))[0])
     st = program.init_state()
     rec = []
     n_first = None
@@ -407,14 +412,14 @@ def composition():
         if n_first is None:
             n_first = traces["n"]
         rec.append((float(st.t), np.asarray(st.control.machine), np.asarray(st.slot_active),
-                    float(JointAngle("elbow").value(make_instant(ARM, program.equations, st))[0])))
+                    float(elbow_angle(st))))
     # Different parameter values: the same compiled step.
     st, _ = step(st, 5e-3, SwapParams(*(v * 1.1 for v in jax.tree.leaves(SWAP))))
     return program, rec, n_first, traces["n"], int(st.control.transitions)
 
 
 def test_step_traces_once_across_many_transitions(composition):
-    program, rec, n_first, n_end, transitions = composition
+    _program, _rec, n_first, n_end, transitions = composition
     assert n_first > 0
     assert n_end == n_first
     assert transitions >= 15  # supervisor hand-overs and the sub-machines' switches
@@ -434,7 +439,7 @@ def test_supervisor_hands_control_between_sub_algorithms(composition):
     assert np.sum(np.diff(state) != 0) >= 6
     # Each time a sub-algorithm is entered it starts afresh: it waits `delay` in WAIT
     # before its equation goes on (record i holds what the evaluation at i * dt decided).
-    n_wait = int(round(float(SWAP.delay) / 5e-3))
+    n_wait = round(float(SWAP.delay) / 5e-3)
     entries = np.nonzero(np.diff(state) != 0)[0] + 1
     for e in entries[entries + n_wait + 2 < len(state)]:
         slot = up if flex[e] else down

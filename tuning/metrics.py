@@ -446,7 +446,8 @@ def gait_metrics(model: Model, traj: Trajectory, machine, state_names, wall_time
     terrain), `max_tensile_contact_force`, `friction_cone_violation` (N, <= 0 within
     solver precision for honest contact), `foot_slip` (m/s), `peak_joint_torque` (N m),
     `max_constraint_error`; `wall_time`, `steps_per_second`; extras `heel_strike_times`,
-    `heel_strike_sides`, `final_machine_state`, `time_in_state`, `pushes`, `units`...
+    `heel_strike_sides`, `final_machine_state`, `time_in_state`, `pushes`, `units`, `worst`
+    (when, and at which contact body or joint, each physics check had its worst value)...
     """
     machine = np.asarray(machine)
     if machine.ndim == 1:
@@ -497,11 +498,21 @@ def gait_metrics(model: Model, traj: Trajectory, machine, state_names, wall_time
     work = float(np.sum(np.abs(a["joint_power"][1:k_end + 1]) * np.diff(t[:k_end + 1])[:, None]))
     weight = float(np.sum(np.asarray(model.mass)) * np.linalg.norm(np.asarray(model.gravity)))
     run = run_time if run_time is not None else wall_time
-    if model.n_contacts:
-        tensile = float(np.max(-a["normal_force"])) + 0.0  # + 0.0: no "-0.0"
-        cone = float(np.max(a["tangential_force"] - a["mu"] * a["normal_force"])) + 0.0
-    else:
-        tensile = cone = 0.0
+    slot_bodies = [model.body_names[b] for b in model.contact_bodies[0]]
+
+    def worst(values, names):
+        """(max, where: {time, name}) of a (T, n) array."""
+        if values.size == 0:
+            return 0.0, None
+        i, j = np.unravel_index(np.argmax(values), values.shape)
+        return float(values[i, j]) + 0.0, {"time": round(float(t[i]), 6), "at": names[j]}  # + 0.0: no "-0.0"
+
+    tensile, tensile_at = worst(-a["normal_force"], slot_bodies)
+    cone, cone_at = worst(a["tangential_force"] - a["mu"] * a["normal_force"], slot_bodies)
+    slip, slip_at = worst(np.where(stuck, a["slip_speed"], 0.0), slot_bodies)
+    peak, peak_at = worst(torque_mag, list(model.joint_names))
+    if peak_at is not None:
+        peak_at["time"] = round(float(t[1:][np.argmax(torque_mag.max(1))]), 6)
 
     time_in_state = {}
     for col, (mname, snames) in enumerate(names.items()):
@@ -513,7 +524,7 @@ def gait_metrics(model: Model, traj: Trajectory, machine, state_names, wall_time
 
     metrics = {
         "fell": fell,
-        "time_to_fall": _f(t[k_end]) if fell else None,
+        "time_to_fall": round(float(t[k_end]), 6) if fell else None,
         "fall_reason": reason,
         "distance": _f(d),
         "mean_speed": _f(d / duration) if duration > 0 else 0.0,
@@ -525,8 +536,10 @@ def gait_metrics(model: Model, traj: Trajectory, machine, state_names, wall_time
         "torso_tilt_max": _f(np.degrees(tilt.max())),
         "max_tensile_contact_force": _f(tensile),
         "friction_cone_violation": _f(cone),
-        "foot_slip": _f(np.max(np.where(stuck, a["slip_speed"], 0.0), initial=0.0)),
-        "peak_joint_torque": _f(torque_mag.max(initial=0.0)),
+        "foot_slip": _f(slip),
+        "peak_joint_torque": _f(peak),
+        "worst": {"max_tensile_contact_force": tensile_at, "friction_cone_violation": cone_at, "foot_slip": slip_at,
+                  "peak_joint_torque": peak_at},
         "peak_joint_torque_by_joint": peak_by_joint,
         "cost_of_transport": _f(work / (weight * d)) if d > 0 and weight > 0 else None,
         "max_constraint_error": _f(np.max(np.asarray(traj.constraint_error))),

@@ -1,0 +1,418 @@
+"""`newtonjax walk`, `climb` and `check-gait`; the biped run's outputs; params files; the gait
+metrics on synthetic trajectories (issue 5)."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import newtonjax as nj
+from controllers.biped_run import (
+    ParamsError,
+    params_from_json,
+    params_to_json,
+    parse_push,
+    run_walk,
+)
+from controllers.walking import WalkParams
+from newtonjax._step import Trajectory
+from newtonjax_cli import main
+from tuning import metrics as M
+
+# --- check-gait on synthetic metrics.json files ---------------------------------------------
+
+
+def _metrics(**over):
+    m = {k: 0.0 for k in M.REQUIRED_KEYS}
+    m.update(fell=False, time_to_fall=None, distance=12.0, mean_speed=0.6, steps=30, step_length=0.4, cadence=95.0,
+             torso_height_min=1.2, max_tensile_contact_force=0.0, friction_cone_violation=-1e-12, foot_slip=1e-9,
+             cost_of_transport=0.4, fall_reason=None, units=dict(M.UNITS))
+    m.update(over)
+    return m
+
+
+def _write(tmp_path, data, name="run"):
+    d = tmp_path / name
+    d.mkdir()
+    (d / "metrics.json").write_text(json.dumps(data) if not isinstance(data, str) else data)
+    return d
+
+
+def test_check_gait_passes(tmp_path, capsys):
+    d = _write(tmp_path, _metrics())
+    rc = main(["check-gait", str(d), "--no-fall", "--min-distance", "5", "--max-foot-slip", "1e-3",
+               "--max-max-tensile-contact-force=1e-6", "--min-time-to-fall", "10", "--max_fell", "0"])
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    assert "all 6 checks passed" in out
+    for word in ("metric", "value", "bound", "verdict", "distance", "12 m", ">= 5", "foot_slip", "<= 0.001",
+                 "none (no fall)"):
+        assert word in out, word
+
+
+@pytest.mark.parametrize("data,args,bad", [
+    (_metrics(fell=True, time_to_fall=3.2, fall_reason="torso tilted"), ["--no-fall"], "fell"),
+    (_metrics(), ["--min-distance", "50"], "distance"),
+    (_metrics(foot_slip=0.2), ["--max-foot-slip", "1e-3"], "foot_slip"),
+    (_metrics(max_tensile_contact_force=0.5), ["--max-max_tensile_contact_force", "1e-6"], "max_tensile_contact_force"),
+    (_metrics(cost_of_transport=None), ["--max-cost-of-transport", "1"], "cost_of_transport"),
+    (_metrics(fell=True, time_to_fall=3.2), ["--min-time-to-fall", "10"], "time_to_fall"),
+    (_metrics(steps=3), ["--min-steps", "10", "--min-distance", "1"], "steps"),
+])
+def test_check_gait_fails_each_kind(tmp_path, capsys, data, args, bad):
+    d = _write(tmp_path, data)
+    rc = main(["check-gait", str(d), *args])
+    out = capsys.readouterr().out
+    assert rc == 1, out
+    line = next(ln for ln in out.splitlines() if ln.strip().startswith(bad))
+    assert "OUT OF BOUNDS" in line
+    assert f"checks failed: {bad}" in out
+
+
+def test_check_gait_without_bounds_lists_the_metrics(tmp_path, capsys):
+    d = _write(tmp_path, _metrics())
+    assert main(["check-gait", str(d / "metrics.json")]) == 0
+    out = capsys.readouterr().out
+    assert "distance" in out and "no bounds given" in out
+
+
+@pytest.mark.parametrize("content,args,needle", [
+    (None, [], "no such file"),
+    ("{not json", [], "not valid JSON"),
+    ("[1, 2]", [], "not a metrics file"),
+    (json.dumps(_metrics()), ["--max-foot-slpi", "1"], "did you mean 'foot_slip'"),
+    (json.dumps(_metrics()), ["--max-distance", "far"], "must be a number"),
+    (json.dumps(_metrics(fall_reason="x")), ["--max-fall-reason", "1"], "not a number"),
+    (json.dumps({"distance": 1.0}), ["--no-fall"], "no metric 'fell'"),
+])
+def test_check_gait_bad_input_exits_2_naming_the_file(tmp_path, capsys, content, args, needle):
+    d = tmp_path / "run"
+    d.mkdir()
+    if content is not None:
+        (d / "metrics.json").write_text(content)
+    rc = main(["check-gait", str(d), *args])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert needle in err
+    if "--max-distance" not in args:
+        assert "metrics.json" in err
+    assert "Traceback" not in err
+
+
+def test_check_gait_bound_without_value(tmp_path, capsys):
+    d = _write(tmp_path, _metrics())
+    assert main(["check-gait", str(d), "--min-distance"]) == 2
+    assert "needs a value" in capsys.readouterr().err
+
+
+# --- params files ------------------------------------------------------------------------
+
+
+def test_params_json_round_trip(tmp_path):
+    p = WalkParams(speed=1.1, w_torso=42.0)
+    path = tmp_path / "p.json"
+    params_to_json(p, path)
+    assert params_from_json(path) == p
+    partial = tmp_path / "partial.json"
+    partial.write_text('{"speed": 1, "time_in_air": 0.5}')
+    q = params_from_json(partial)
+    assert q.speed == 1.0 and isinstance(q.speed, float) and q.time_in_air == 0.5
+    assert q.w_torso == WalkParams().w_torso
+
+
+@pytest.mark.parametrize("text,needles", [
+    ('{"sped": 1.0}', ["unknown parameter 'sped'", "did you mean 'speed'"]),
+    ('{"speed": "fast"}', ["'speed' must be a finite number"]),
+    ('{"speed": true}', ["'speed' must be a finite number"]),
+    ('{"speed": 1.0,\n "time_in_air": }', ["not valid JSON", "line 2"]),
+    ('[1.0]', ["JSON object"]),
+])
+def test_params_json_errors_name_the_file_and_key(tmp_path, text, needles):
+    path = tmp_path / "bad_params.json"
+    path.write_text(text)
+    with pytest.raises(ParamsError) as info:
+        params_from_json(path)
+    msg = str(info.value)
+    assert "bad_params.json" in msg
+    for n in needles:
+        assert n in msg, msg
+
+
+def test_walk_with_bad_params_exits_2_before_running(tmp_path, capsys):
+    path = tmp_path / "p.json"
+    path.write_text('{"swing_hieght": 0.1}')
+    out = tmp_path / "out"
+    rc = main(["walk", "--seconds", "0.1", "--params", str(path), "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert "p.json" in err and "swing_hieght" in err and "did you mean 'swing_height'" in err
+    assert not out.exists() or not any(out.iterdir())
+    assert main(["walk", "--params", str(tmp_path / "missing.json"), "--out", str(out)]) == 2
+    assert "missing.json" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["walk", "--push", "1,2,3"], "TIME,FX,FY,FZ,DURATION"),
+    (["walk", "--push", "1,a,0,0,0.2"], "must be numbers"),
+    (["walk", "--push", "1,0,0,0,-0.2"], "duration"),
+    (["walk", "--push", "1,0,0,0,0.2,nose"], "no body 'nose'"),
+    (["walk", "--steps", "3"], "--stairs-at"),
+    (["walk", "--seconds", "0"], "--seconds"),
+    (["climb", "--steps", "0"], "--steps"),
+    (["climb", "--rise", "-0.1"], "--rise"),
+])
+def test_walk_and_climb_option_errors(tmp_path, capsys, args, needle):
+    rc = main([*args, "--out", str(tmp_path / "o"), "--no-animation"])
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    assert needle in err and "Traceback" not in err
+
+
+def test_parse_push():
+    assert parse_push("5, 0, 300, 0, 0.2") == (5.0, 0.0, 300.0, 0.0, 0.2, "torso")
+    assert parse_push("5,10,0,0,0.2,left_thigh")[-1] == "left_thigh"
+
+
+def test_existing_outputs_need_force(tmp_path, capsys):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "metrics.json").write_text("keep me")
+    rc = main(["walk", "--seconds", "0.1", "--out", str(out), "--no-animation"])
+    assert rc == 2
+    assert "--force" in capsys.readouterr().err
+    assert (out / "metrics.json").read_text() == "keep me"
+
+
+# --- gait metrics on synthetic trajectories -------------------------------------------------
+
+T_SYNTH = 401
+
+
+@pytest.fixture(scope="module")
+def biped():
+    return nj.load_model("biped")
+
+
+def _synthetic(model, *, speed=1.0, lift=(), force_z=300.0, drop_from=None):
+    """The standing biped translated at `speed`; left foot slots off over `lift` ranges."""
+    T, K, N, J = T_SYNTH, model.n_contacts, model.n_bodies, model.n_joints
+    t = np.arange(T) * 1e-3
+    pos = np.repeat(np.asarray(model.init_pos)[None], T, 0).copy()
+    pos[:, :, 0] += speed * t[:, None]
+    if drop_from is not None:  # the whole figure sinks from then on
+        pos[drop_from:, :, 2] -= np.linspace(0.0, 1.0, T - drop_from)[:, None]
+    vel = np.zeros((T, N, 3))
+    vel[:, :, 0] = speed
+    mode = np.ones((T, K), np.int32)
+    sides = np.array([model.body_names[b].split("_")[0] for b in model.contact_bodies[0]])
+    for side, a, b in lift:
+        mode[a:b, sides == side] = 0
+    force = np.zeros((T, K, 3))
+    force[1:, :, 2] = force_z
+    force[mode == 0] = 0.0
+    z = lambda *s: jnp.zeros(s)
+    return Trajectory(
+        t=jnp.asarray(t), pos=jnp.asarray(pos), quat=jnp.asarray(np.repeat(np.asarray(model.init_quat)[None], T, 0)),
+        vel=jnp.asarray(vel), omega=z(T, N, 3), energy=z(T), constraint_error=jnp.full(T, 1e-9), residual=z(T),
+        joint_q=z(T, J, 3), joint_wrench=z(T, J, 6), contact_force=jnp.asarray(force),
+        contact_mode=jnp.asarray(mode), touchdown=jnp.zeros((T, K), bool), touchdown_time=z(T, K),
+        release=jnp.zeros((T, K), bool), settled=jnp.ones(T, bool), event_fired=jnp.zeros((T, 0), bool),
+        event_time=z(T, 0))
+
+
+def test_metrics_count_heel_strikes_and_gait(biped):
+    traj = _synthetic(biped, lift=[("left", 50, 150), ("right", 200, 300), ("left", 310, 312)])
+    m = M.gait_metrics(biped, traj, np.zeros((T_SYNTH, 1), int), {"walk": ("START", "FALLEN")}, 2.0, run_time=1.0)
+    for key in M.REQUIRED_KEYS:
+        assert key in m, key
+    assert m["fell"] is False and m["time_to_fall"] is None
+    # Two strikes (the 2 ms blip is a scuff, not a step), 150 ms apart: 400 steps/min.
+    assert m["steps"] == 2 and m["heel_strike_sides"] == ["left", "right"]
+    np.testing.assert_allclose(m["heel_strike_times"], [0.150, 0.300])
+    np.testing.assert_allclose(m["cadence"], 400.0)
+    np.testing.assert_allclose(m["distance"], 0.4, atol=1e-9)
+    np.testing.assert_allclose(m["mean_speed"], 1.0, atol=1e-9)
+    assert m["max_tensile_contact_force"] <= 0 and m["friction_cone_violation"] <= 0
+    assert m["foot_slip"] == pytest.approx(1.0)  # the stuck points move at 1 m/s: slipping
+    assert m["steps_per_second"] == pytest.approx(400.0)
+    json.dumps(m)
+
+
+def test_metrics_report_pulls_and_falls(biped):
+    traj = _synthetic(biped, force_z=-50.0, drop_from=200)
+    m = M.gait_metrics(biped, traj, np.zeros(T_SYNTH, int), ("START", "FALLEN"), 1.0)
+    assert m["max_tensile_contact_force"] == pytest.approx(50.0)
+    assert m["worst"]["max_tensile_contact_force"] == {"time": 0.001, "at": "left_foot"}
+    assert m["fell"] is True and 0.2 < m["time_to_fall"] < 0.4 and "torso COM below" in m["fall_reason"]
+    machine = np.zeros(T_SYNTH, int)
+    machine[100:] = 1
+    m2 = M.gait_metrics(biped, _synthetic(biped), machine, ("START", "FALLEN"), 1.0)
+    assert m2["fell"] is True and m2["time_to_fall"] == pytest.approx(0.1) and "FALLEN" in m2["fall_reason"]
+    np.testing.assert_allclose(m2["distance"], 0.1, atol=1e-9)  # the walking window ends at the fall
+
+
+def test_smooth_metrics_are_differentiable(biped):
+    traj = _synthetic(biped, drop_from=300)
+    fh = 0.7
+
+    def f(dz):
+        tr = Trajectory(**{**{k: getattr(traj, k) for k in traj.__dataclass_fields__},
+                           "pos": traj.pos.at[:, :, 2].add(dz)})
+        return M.soft_fall(biped, tr, fh) + M.soft_time_to_fall(biped, tr, fh) + M.soft_torso_height_min(biped, tr)
+
+    g = jax.jit(jax.grad(f))(0.0)
+    assert np.isfinite(g) and g != 0.0
+    assert 0.5 < float(M.soft_fall(biped, traj, fh)) <= 1.0
+    assert float(M.soft_fall(biped, _synthetic(biped), fh)) < 1e-3
+
+
+# --- real runs (one compile per process: the runs below share it) ----------------------------
+
+WALK_KEYS = ("t", "pos", "quat", "vel", "omega", "energy", "joint_q", "joint_wrench", "joint_torque",
+             "contact_force", "contact_mode", "machine", "machine_names", "machine_state_names",
+             "external_force", "pushes", "events")
+
+
+def test_walk_cli_writes_metrics_and_trajectory(tmp_path, capsys):
+    out = tmp_path / "walk"
+    rc = main(["walk", "--seconds", "0.3", "--out", str(out), "--no-animation"])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    metrics = json.loads((out / "metrics.json").read_text())
+    for key in M.REQUIRED_KEYS:
+        assert key in metrics, key
+    assert isinstance(metrics["fell"], bool)
+    assert metrics["n_steps"] == 300
+    # Honest contact: never pulls, stays in the cone (solver precision).
+    assert metrics["max_tensile_contact_force"] <= 1e-6
+    assert metrics["friction_cone_violation"] <= 1e-6
+    data = np.load(out / "trajectory.npz")
+    for key in WALK_KEYS:
+        assert key in data, key
+    assert data["t"].shape == (301,) and data["machine"].shape == (301, 1)
+    assert data["joint_torque"].shape == (301, 8, 3)
+    assert "FALLEN" in list(data["machine_state_names"][0])
+    assert (out / "summary.png").stat().st_size > 10_000 and (out / "params.json").exists()
+    assert not (out / "walk.gif").exists()
+    assert "steps/s" in captured.err  # the progress bar
+    for word in ("bodies", "unknowns", "heel strikes", "cadence", "max tensile contact force", "wall time"):
+        assert word in captured.out, word
+    # The CI gate on it.
+    assert main(["check-gait", str(out), "--max-max-tensile-contact-force", "1e-6",
+                 "--max-friction-cone-violation", "1e-6", "--max-max-constraint-error", "1e-3"]) == 0
+
+
+def test_walk_writes_the_animation(tmp_path):
+    traj, machine, _ = run_walk(seconds=0.3, out=tmp_path / "w", progress=False, animation_seconds=0.12,
+                                fps=25, pushes=())
+    gif = tmp_path / "w" / "walk.gif"
+    assert gif.stat().st_size > 1000
+    from PIL import Image
+
+    assert Image.open(gif).n_frames == 4
+    assert machine.shape == (301, 1) and traj.t.shape == (301,)
+    # Refuses to overwrite; force does.
+    with pytest.raises(nj.OutputExistsError):
+        run_walk(seconds=0.3, out=tmp_path / "w", progress=False, animate=False)
+
+
+@pytest.mark.slow
+def test_push_is_recorded(tmp_path):
+    _, _, metrics = run_walk(seconds=0.3, out=tmp_path / "p", progress=False, animate=False,
+                             pushes=[(0.1, 0.0, 50.0, 0.0, 0.1)])
+    assert metrics["pushes"] == [{"time": 0.1, "force": [0.0, 50.0, 0.0], "duration": 0.1, "body": "torso"}]
+    data = np.load(tmp_path / "p" / "trajectory.npz")
+    f = data["external_force"][:, 0, 1]
+    assert f.max() == 50.0 and np.count_nonzero(f) == 100
+    np.testing.assert_allclose(data["pushes"], [[0.1, 0.0, 50.0, 0.0, 0.1]])
+
+
+# Issue 5's CI runs: a 6 s walk and a 3-step climb, checked with check-gait. The pipeline
+# tests pass whatever the gait does (a fall or a blow-up is reported, not hidden); the gate
+# tests hold the gait to walking and honest contact, and are expected to fail until the
+# walking algorithm is tuned (non-strict xfail: they show up as XPASS once it walks).
+
+HONEST = ["--max-max-tensile-contact-force", "1e-6", "--max-friction-cone-violation", "1e-6",
+          "--max-foot-slip", "1e-3"]
+
+
+@pytest.fixture(scope="module")
+def ci_walk(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ci") / "walk"
+    return out, main(["walk", "--seconds", "6", "--out", str(out), "--no-animation"])
+
+
+@pytest.fixture(scope="module")
+def ci_climb(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ci") / "climb"
+    return out, main(["climb", "--steps", "3", "--seconds", "5", "--out", str(out), "--no-animation"])
+
+
+def _pipeline(out, rc):
+    assert rc in (0, 3)  # 3: diverged, the outputs before it written
+    m = json.loads((out / "metrics.json").read_text())
+    for key in M.REQUIRED_KEYS:
+        assert key in m, key
+    assert m["diverged"] is (rc == 3)
+    assert (out / "trajectory.npz").exists() and (out / "summary.png").exists()
+    verdict = main(["check-gait", str(out), "--no-fall", *HONEST])
+    assert verdict in (0, 1)
+    assert (verdict == 0) == (not m["fell"] and not m["diverged"] and m["max_tensile_contact_force"] <= 1e-6
+                              and m["friction_cone_violation"] <= 1e-6 and m["foot_slip"] <= 1e-3)
+    return m
+
+
+@pytest.mark.slow
+def test_ci_walk_pipeline(ci_walk):
+    m = _pipeline(*ci_walk)
+    assert m["stairs"] is None and m["n_steps"] <= 6000
+
+
+@pytest.mark.slow
+def test_ci_climb_pipeline(ci_climb):
+    m = _pipeline(*ci_climb)
+    assert m["stairs"] == {"start": 1.0, "steps": 3, "rise": 0.15, "run": 0.3}
+    assert (ci_climb[0] / "climb.gif").exists() is False  # --no-animation
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(reason="the walking algorithm does not walk 6 s yet (issue 5)", strict=False)
+def test_ci_walk_gate(ci_walk):
+    out, rc = ci_walk
+    assert rc == 0
+    assert main(["check-gait", str(out), "--no-fall", "--min-distance", "3", "--min-steps", "6", *HONEST]) == 0
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(reason="there is no climbing algorithm yet (issue 5)", strict=False)
+def test_ci_climb_gate(ci_climb):
+    out, rc = ci_climb
+    assert rc == 0
+    # Up three steps of 0.15 m: the centre of mass rises by about 0.45 m.
+    assert main(["check-gait", str(out), "--no-fall", "--min-height-gained", "0.4", *HONEST]) == 0
+
+
+def test_check_gait_fails_a_diverged_run(tmp_path, capsys):
+    d = _write(tmp_path, _metrics(diverged=True, divergence="the simulation diverged at step 3"))
+    assert main(["check-gait", str(d), "--min-distance", "1"]) == 1
+    out = capsys.readouterr().out
+    assert "diverged" in out and "OUT OF BOUNDS" in out
+
+
+def test_divergence_names_step_body_and_quantity(biped):
+    from controllers.biped_run import _divergence, _first_bad
+
+    traj = _synthetic(biped)
+    assert _first_bad(traj, 0.1) is None
+    bad = Trajectory(**{**{k: getattr(traj, k) for k in traj.__dataclass_fields__},
+                        "vel": traj.vel.at[7, 2, 0].set(jnp.nan)})
+    k = _first_bad(bad, 0.1)
+    assert k == 7
+    msg = str(_divergence(biped, bad, k, 1000, 1e-3, None, 0.1))
+    assert "step 1007" in msg and "t = 1.0070 s" in msg and "left_shank velocity" in msg
+    blown = Trajectory(**{**{k: getattr(traj, k) for k in traj.__dataclass_fields__},
+                          "constraint_error": traj.constraint_error.at[5].set(0.5)})
+    assert _first_bad(blown, 0.1) == 5
+    assert "joint constraint error 0.5" in str(_divergence(biped, blown, 5, 0, 1e-3, None, 0.1))
