@@ -201,8 +201,9 @@ class QuinticEquation(Equation):
     (so the point does not drift from it). After `duration` it holds the target.
 
     With `clear` boxes ((center, size) pairs, world, axis-aligned), the vertical path is
-    lifted by `lift * 64 s^3 (1-s)^3`, the least lift putting the point `margin` above every
-    box its horizontal path passes over (within `reach` of the box's sides).
+    lifted by `lift * b(s)`, b = 64 s^3 (1-s)^3, the least lift keeping the point
+    `margin * b(s)` above every box its horizontal path passes over (within `reach` of the
+    box's sides): the full margin mid-path, tapering to the ends, which may lie on a box.
     """
 
     point: Quantity
@@ -253,9 +254,11 @@ class QuinticEquation(Equation):
         for center, size in self.clear:
             c, h = np.asarray(center, float), 0.5 * np.asarray(size, float)
             over = jnp.all(jnp.stack([jnp.abs(base[:, k] - c[k]) <= h[k] + self.reach for k in horiz]), 0)
-            top = c[self.up] + h[self.up] + self.margin
-            need = jnp.maximum(need, jnp.max(jnp.where(over, (top - base[:, self.up]) / b, 0.0)))
-        return {**data, "lift": need}
+            # Above the box by `margin` in the path's middle, tapering like the lift itself,
+            # so a path may start or end on the box's top.
+            top = c[self.up] + h[self.up]
+            need = jnp.maximum(need, jnp.max(jnp.where(over, (top - base[:, self.up]) / b + self.margin, 0.0)))
+        return {**data, "lift": jnp.maximum(need, data["lift"])}
 
     def reference(self, data, t):
         """The path's position, velocity and acceleration at time t; after `duration` the

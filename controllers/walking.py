@@ -50,6 +50,7 @@ class WalkParams(eqx.Module):
     max_double: float = 3.0  # longest double support before the next swing anyway (s)
     launch_time: float = 2.0  # weight shift onto the first stance foot (s)
     step_length: float = 0.2  # swing heel lands this far ahead of the stance heel (m)
+    edge_margin: float = 0.03  # a foothold on a tread starts this far past its edge (m)
     swing_height: float = 0.05  # lift of the heel path's middle (m)
     strike_speed: float = 0.05  # downward heel speed at the end of its path (m/s)
     strike_pitch: float = 0.0  # toe-up angle of the swing foot during swing (rad)
@@ -124,15 +125,36 @@ def walking_controller(model: Model) -> A.Controller:
             return balance(inst, support_point(inst, r.swing))
         return loose(LinearEquation("balance-double", ((1.0, Components(com, (0, 1))),), rhs), 3.0)
 
+    ground = _ground(model)
+    foot_len = _foot_length(model)
+
     def placement(r):
         lane = float(np.asarray(model.init_pos)[foot_body[r.swing], 1])
 
         def target(inst):
-            # The swing heel lands a step length ahead of the stance heel, in its own lane.
+            # The swing heel lands a step length ahead of the stance heel, in its own lane;
+            # a foothold that would straddle a step's edge moves onto the next tread, and
+            # the target's height is the ground's there.
             p = inst.params
             stance_heel = Point(f"{r.stance}_foot", heels[r.stance]).value(inst)
-            return jnp.stack([stance_heel[0] + p.step_length, lane, 0.0])
+            x = ground.foothold(stance_heel[0] + p.step_length, lane, foot_len, p.edge_margin)
+            return jnp.stack([x, lane, ground.height(x + 0.5 * foot_len, lane)])
         return target
+
+    h0 = float(np.asarray(model.mass) @ np.asarray(model.init_pos)[:, 2] / float(np.sum(model.mass)))
+
+    def height(role):  # the COM held at its standing height (less a drop) above a foot's sole
+        def eq(r):
+            side = getattr(r, role)
+            sole = Point(f"{side}_foot", heels[side])
+
+            def rhs(inst):
+                p = inst.params
+                tau = -p.height_horizon / np.log(0.01)
+                z, vz = com.value(inst)[2], com.rate(inst)[2]
+                return jnp.atleast_1d(-(2 / tau) * vz - (z - sole.value(inst)[2] - (h0 - p.height_drop)) / tau**2)
+            return loose(LinearEquation(f"com-height-{role}", ((1.0, Components(com, (2,))),), rhs), 10.0)
+        return eq
 
     def shifted(r):  # the COM has arrived over the landed foot and nearly stopped
         def fn(c):
@@ -143,9 +165,13 @@ def walking_controller(model: Model) -> A.Controller:
     ctl.equation(A.per_role("balance-single", single))
     ctl.equation(A.per_role("balance-double", double))
     ctl.equation(loose(orient_with_pd("torso-orientation", "torso"), 100.0))
-    ctl.equation(loose(PDEquation("com-height", Components(com, (2,)), None, 0.5), 10.0))
+    ctl.equation(A.per_role("com-height-stance", height("stance")))
+    ctl.equation(A.per_role("com-height-swing", height("swing")))
+    boxes = tuple(zip(np.asarray(model.terrain.box_center).tolist(), (2 * np.asarray(model.terrain.box_half)).tolist()))
+    boxes = tuple((tuple(c), tuple(z)) for c, z in boxes)
     ctl.equation(A.per_role("swing-heel", lambda r: loose(move_to_target(
-        "swing-heel", Point(f"{r.swing}_foot", heels[r.swing]), target_fn=placement(r)), 30.0)))
+        "swing-heel", Point(f"{r.swing}_foot", heels[r.swing]), target_fn=placement(r), clear=boxes,
+        margin=0.04, reach=foot_len), 30.0)))
     ctl.equation(A.per_role("swing-foot", lambda r: loose(orient_with_pd("swing-foot", f"{r.swing}_foot"), 10.0)))
     ctl.equation(A.per_role("swing-toe", lambda r: loose(set_angle_with_pd("swing-toe", f"{r.swing}_toe"), 3.0)))
     ctl.equation(A.per_role("stance-toe", lambda r: loose(set_angle_with_pd("stance-toe", f"{r.stance}_toe"), 3.0)))
@@ -169,8 +195,7 @@ def walking_controller(model: Model) -> A.Controller:
     P = lambda f: (lambda c: f(c.params))  # noqa: E731  (data from the parameters)
     torso_eq = A.add_equation("torso-orientation", target=P(lambda p: _pitch_quat(p.torso_pitch)),
                               horizon=P(lambda p: p.torso_horizon), weight=P(lambda p: p.w_torso))
-    height_eq = A.add_equation("com-height", target=lambda c: com.value(c.inst)[2:] - c.params.height_drop,
-                               horizon=P(lambda p: p.height_horizon), weight=P(lambda p: p.w_height))
+    height_eq = A.add_equation("com-height-stance", weight=P(lambda p: p.w_height))
     toes = [A.add_equation("stance-toe", target=jnp.zeros(1), horizon=P(lambda p: p.toe_horizon), weight=P(lambda p: p.w_toe))]
     knee = A.add_equation("stance-knee", target=P(lambda p: jnp.atleast_1d(p.stance_knee)), horizon=P(lambda p: p.knee_horizon),
                           weight=P(lambda p: p.w_knee))
@@ -186,7 +211,8 @@ def walking_controller(model: Model) -> A.Controller:
         A.add_equation("swing-foot", target=P(lambda p: _pitch_quat(-p.strike_pitch)), horizon=P(lambda p: p.foot_horizon),
                        weight=P(lambda p: p.w_foot)),
         A.add_equation("swing-toe", target=jnp.zeros(1), horizon=P(lambda p: p.toe_horizon), weight=P(lambda p: p.w_toe)),
-        A.remove_equation("balance-double", "swing-heel-down"),
+        A.remove_equation("balance-double", "swing-heel-down", "com-height-swing"),
+        height_eq,
         A.add_equation("balance-single", weight=P(lambda p: p.w_balance)),
         A.add_equation("stance-foot", target=jnp.array([1.0, 0.0, 0.0, 0.0]), horizon=P(lambda p: p.foot_horizon),
                        weight=P(lambda p: p.w_foot)),
@@ -212,6 +238,8 @@ def walking_controller(model: Model) -> A.Controller:
         A.remove_equation("swing-heel", "swing-toe", "balance-single", "stance-knee"),
         A.set_data("swing-foot", target=jnp.array([1.0, 0.0, 0.0, 0.0])),
         A.add_equation("balance-double", weight=P(lambda p: p.w_balance)),
+        A.remove_equation("com-height-stance"),
+        A.add_equation("com-height-swing", weight=P(lambda p: p.w_height)),
         A.add_equation("swing-heel-down", target=jnp.zeros(1), horizon=P(lambda p: p.foot_horizon),
                        weight=P(lambda p: p.w_land)),
     ])
@@ -223,9 +251,49 @@ def walking_controller(model: Model) -> A.Controller:
                     [A.swap_roles(), *swing_start])
     for s in ("LAUNCH", "SWING", "DOUBLE-SUPPORT"):
         walk.transition(s, "FALLEN", fallen, [A.remove_equation(
-            "torso-orientation", "com-height", "balance-single", "balance-double", "swing-heel", "swing-foot",
+            "torso-orientation", "com-height-stance", "com-height-swing", "balance-single", "balance-double", "swing-heel", "swing-foot",
             "swing-toe", "stance-toe", "stance-knee", "stance-foot", "stance-heel-down", "swing-heel-down")])
     return ctl
+
+
+class _Ground:
+    """The terrain's height and footholds, from the model's planes and boxes (static)."""
+
+    def __init__(self, model: Model):
+        t = model.terrain
+        n, off = np.asarray(t.plane_normal), np.asarray(t.plane_offset)
+        self.planes = [float(o / nz[2]) for nz, o in zip(n, off) if abs(nz[2]) > 0.99]  # level planes
+        self.c, self.h = np.asarray(t.box_center), np.asarray(t.box_half)
+
+    def height(self, x, y):
+        z = jnp.asarray(max(self.planes) if self.planes else 0.0)
+        for c, h in zip(self.c, self.h):
+            inside = (jnp.abs(x - c[0]) <= h[0]) & (jnp.abs(y - c[1]) <= h[1])
+            z = jnp.where(inside, jnp.maximum(z, c[2] + h[2]), z)
+        return z
+
+    def foothold(self, x, y, foot_len, margin):
+        """Heel x for a wanted heel x: moved past the first edge (a box's near side) that the
+        foot would straddle."""
+        out = x
+        for c, h in sorted(zip(self.c.tolist(), self.h.tolist()), key=lambda b: -(b[0][0] - b[1][0])):
+            e = c[0] - h[0]
+            hit = (e > x - 0.5 * margin) & (e < x + foot_len + margin) & (jnp.abs(y - c[1]) <= h[1])
+            out = jnp.where(hit, e + margin, out)
+        return out
+
+
+def _ground(model):
+    return _Ground(model)
+
+
+def _foot_length(model: Model) -> float:
+    """Heel to toe tip along x (standing pose), from the contact points."""
+    body = np.asarray(model.contact_body)
+    local = np.asarray(model.contact_local)
+    pos = np.asarray(model.init_pos)
+    x = [pos[b, 0] + local[k, 0] for k, b in enumerate(body) if model.body_names[b].startswith("left")]
+    return float(max(x) - min(x))
 
 
 def walking_program(model: Model):
@@ -233,4 +301,27 @@ def walking_program(model: Model):
     return walking_controller(model).build()
 
 
-__all__ = ["WalkParams", "walking_controller", "walking_program"]
+class ClimbParams(WalkParams):
+    """The climbing algorithm's numbers: a step of one tread (the foothold snaps to the
+    tread's start), a higher, slower swing whose path clears the step edges, the torso
+    loosely upright (it may sway), the COM carried over the support foot and up to its
+    height."""
+
+    time_in_air: float = 0.9
+    step_length: float = 0.3
+    swing_height: float = 0.06
+    edge_margin: float = 0.03
+    w_torso: float = 30.0
+    height_drop: float = 0.08
+    height_horizon: float = 0.8
+    max_double: float = 4.0
+
+
+def climbing_program(model: Model):
+    """The stair-climbing algorithm: the walking machines with the terrain-aware
+    procedures (footholds on treads, swing paths clearing the edges, COM height over the
+    support foot); run it with `ClimbParams`."""
+    return walking_controller(model).build()
+
+
+__all__ = ["ClimbParams", "WalkParams", "climbing_program", "walking_controller", "walking_program"]

@@ -87,19 +87,13 @@ def solve_contacts(model, equations, state, params, dt, *, impulse=False, vn_tar
         return jax.lax.cond(settled, lambda _: carry, again, None), None
 
     init = (blank, state.contact_mode, state.contact_mode, state.contact_dir, jnp.asarray(False))
-    (sol, mode, nxt, nsdir, _), _ = jax.lax.scan(one_pass, init, jnp.arange(N_PASSES))
-    # The passes did not settle (the last one still found a contact that pulls or leaves
-    # its cone), or a HOLD could not be kept: never integrate that solution. Solve once
-    # more with the last pass's releases (and those HOLDs off); this pass only releases.
-    failed_hold = (jnp.any(mode == HOLD) & (sol.residual > HOLD_RESIDUAL)) if hold is not None else False
-    bad = jnp.any(nxt != mode) | failed_hold
-
-    def redo(_):
-        m = jnp.where(failed_hold & (mode == HOLD), OFF, nxt)
-        s2, n2, d2 = run(m, nsdir, engage=False)
-        return s2, m, n2, d2
-
-    sol, mode, nxt, nsdir = jax.lax.cond(bad, redo, lambda _: (sol, mode, nxt, nsdir), None)
+    # After the engaging passes, release-only passes run until nothing changes: each one
+    # moves a contact one way along stick -> slide -> hold -> off (release, slide, drop a
+    # HOLD the torques could not keep), so 3 n_contacts + 1 of them always suffice, and a
+    # step never integrates a solution
+    # whose contacts pull. (The scan's body is traced once, whatever its length.)
+    n_passes = N_PASSES + 3 * model.n_contacts + 1
+    (sol, mode, nxt, nsdir, _), _ = jax.lax.scan(one_pass, init, jnp.arange(n_passes))
     settled = jnp.all(nxt == mode)
     return sol, inst, geom, jnp.where(settled, mode, nxt), nsdir, settled
 
