@@ -194,6 +194,9 @@ def _bump(s):
     return 64 * u**3, 64 * 3 * u**2 * du, 64 * (6 * u * du**2 - 6 * u**2)
 
 
+MAX_LIFT = 0.5  # m
+
+
 class QuinticEquation(Equation):
     """`move_to_target`: the point's acceleration follows a quintic from its position and
     velocity when the equation is switched on (`t0`) to `target` (with `target_vel`) in
@@ -258,7 +261,9 @@ class QuinticEquation(Equation):
             # so a path may start or end on the box's top.
             top = c[self.up] + h[self.up]
             need = jnp.maximum(need, jnp.max(jnp.where(over, (top - base[:, self.up]) / b + self.margin, 0.0)))
-        return {**data, "lift": jnp.maximum(need, data["lift"])}
+        # A box the path cannot clear by a sane lift (its end sits against a box) is not
+        # cleared at all: the lift is capped at MAX_LIFT.
+        return {**data, "lift": jnp.clip(jnp.maximum(need, data["lift"]), 0.0, MAX_LIFT)}
 
     def reference(self, data, t):
         """The path's position, velocity and acceleration at time t; after `duration` the

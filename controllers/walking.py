@@ -80,6 +80,7 @@ class WalkParams(eqx.Module):
     w_accel: float = 1e-2
     w_down: float = 0.0  # stance heel kept down (loose; its contacts normally do it)
     w_land: float = 30.0  # landed heel pressed down in double support
+    heel_off: float = 0.0  # 1: the rear heel may rise in double support (stairs)
     fall_height: float = 0.7  # torso COM height below which the figure has fallen (m)
 
 
@@ -143,16 +144,27 @@ def walking_controller(model: Model) -> A.Controller:
 
     h0 = float(np.asarray(model.mass) @ np.asarray(model.init_pos)[:, 2] / float(np.sum(model.mass)))
 
-    def height(role):  # the COM held at its standing height (less a drop) above a foot's sole
+    def height(role):
+        # The COM held at its standing height (less a drop) above the support: the stance
+        # foot's sole in single support; in double support ("swing": the landed foot) the
+        # soles blended by how far the COM has moved from the rear foot to the front one,
+        # so on stairs the body rises as it moves over the higher foot.
         def eq(r):
-            side = getattr(r, role)
-            sole = Point(f"{side}_foot", heels[side])
+            front = Point(f"{r.swing}_foot", heels[r.swing])
+            rear = Point(f"{r.stance}_foot", heels[r.stance])
 
             def rhs(inst):
                 p = inst.params
                 tau = -p.height_horizon / np.log(0.01)
-                z, vz = com.value(inst)[2], com.rate(inst)[2]
-                return jnp.atleast_1d(-(2 / tau) * vz - (z - sole.value(inst)[2] - (h0 - p.height_drop)) / tau**2)
+                c, v = com.value(inst), com.rate(inst)
+                zr, zf = rear.value(inst), front.value(inst)
+                if role == "stance":
+                    base = zr[2]
+                else:
+                    span = zf[0] - zr[0]
+                    u = jnp.clip((c[0] - zr[0]) / jnp.where(jnp.abs(span) > 1e-3, span, 1e-3), 0.0, 1.0)
+                    base = zr[2] + u * (zf[2] - zr[2])
+                return jnp.atleast_1d(-(2 / tau) * v[2] - (c[2] - base - (h0 - p.height_drop)) / tau**2)
             return loose(LinearEquation(f"com-height-{role}", ((1.0, Components(com, (2,))),), rhs), 10.0)
         return eq
 
@@ -216,6 +228,7 @@ def walking_controller(model: Model) -> A.Controller:
         A.add_equation("balance-single", weight=P(lambda p: p.w_balance)),
         A.add_equation("stance-foot", target=jnp.array([1.0, 0.0, 0.0, 0.0]), horizon=P(lambda p: p.foot_horizon),
                        weight=P(lambda p: p.w_foot)),
+        *toes,
         A.add_equation("stance-heel-down", target=jnp.zeros(1), horizon=P(lambda p: p.foot_horizon),
                        weight=P(lambda p: p.w_down)),
         knee,
@@ -225,16 +238,7 @@ def walking_controller(model: Model) -> A.Controller:
     # touch again in its first instants).
     strike = (A.hits_ground("{swing}_foot") | A.hits_ground("{swing}_toe")) & A.after(lambda c: 0.3 * c.params.time_in_air)
 
-    walk = ctl.machine("walk", "START")
-    walk.transition("START", "LAUNCH", A.TRUE, [
-        A.hold_contacts("left_foot", "left_toe", "right_foot", "right_toe"),
-        torso_eq, height_eq, *toes, *torques,
-        A.add_equation("balance-single", weight=P(lambda p: p.w_balance)),
-    ])
-    walk.transition("LAUNCH", "SWING", A.after(lambda c: c.params.launch_time), swing_start)
-    walk.transition("SWING", "DOUBLE-SUPPORT", strike, [
-        A.hold_contacts("left_foot", "left_toe", "right_foot", "right_toe"),
-        A.lift_contacts(),
+    double_start = [
         A.remove_equation("swing-heel", "swing-toe", "balance-single", "stance-knee"),
         A.set_data("swing-foot", target=jnp.array([1.0, 0.0, 0.0, 0.0])),
         A.add_equation("balance-double", weight=P(lambda p: p.w_balance)),
@@ -242,7 +246,25 @@ def walking_controller(model: Model) -> A.Controller:
         A.add_equation("com-height-swing", weight=P(lambda p: p.w_height)),
         A.add_equation("swing-heel-down", target=jnp.zeros(1), horizon=P(lambda p: p.foot_horizon),
                        weight=P(lambda p: p.w_land)),
+    ]
+    walk = ctl.machine("walk", "START")
+    walk.transition("START", "LAUNCH", A.TRUE, [
+        A.hold_contacts("left_foot", "left_toe", "right_foot", "right_toe"),
+        torso_eq, height_eq, *toes, *torques,
+        A.add_equation("balance-single", weight=P(lambda p: p.w_balance)),
     ])
+    walk.transition("LAUNCH", "SWING", A.after(lambda c: c.params.launch_time), swing_start)
+    # In double support the rear heel may rise (toe-off: the rear foot pivots on its toe,
+    # the toe joint free), so the rear leg reaches while the COM moves over the front foot.
+    walk.transition("SWING", "DOUBLE-SUPPORT", strike & A.Predicate(lambda c: c.params.heel_off > 0.5, "heel-off"), [
+        A.hold_contacts("{swing}_foot", "{swing}_toe", "{stance}_toe"),
+        A.lift_contacts("{stance}_foot"),
+        A.remove_equation("stance-toe", "stance-foot"),
+        *double_start])
+    walk.transition("SWING", "DOUBLE-SUPPORT", strike, [
+        A.hold_contacts("left_foot", "left_toe", "right_foot", "right_toe"),
+        A.lift_contacts(),
+        *double_start])
     # The next swing starts once the landed foot is flat and the weight is over it (a
     # predicate on the world state), or at the latest after max_double.
     flat = A.on_ground("{swing}_toe") & A.on_ground("{swing}_foot")
@@ -310,7 +332,7 @@ class ClimbParams(WalkParams):
     time_in_air: float = 0.9
     step_length: float = 0.3
     swing_height: float = 0.06
-    edge_margin: float = 0.03
+    edge_margin: float = 0.012
     w_torso: float = 30.0
     height_drop: float = 0.08
     height_horizon: float = 0.8
