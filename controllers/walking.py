@@ -45,11 +45,11 @@ LEG_JOINTS = ("hip", "knee", "ankle", "toe")
 class WalkParams(eqx.Module):
     """Every number of the walking algorithm (a pytree: differentiable, vmappable, tunable)."""
 
-    time_in_air: float = 0.6  # swing duration (s)
+    time_in_air: float = 0.5  # swing duration (s)
     double_support: float = 0.2  # least time in double support (s)
     max_double: float = 3.0  # longest double support before the next swing anyway (s)
-    launch_time: float = 2.0  # weight shift onto the first stance foot (s)
-    step_length: float = 0.2  # swing heel lands this far ahead of the stance heel (m)
+    launch_time: float = 1.2  # weight shift onto the first stance foot (s)
+    step_length: float = 0.25  # swing heel lands this far ahead of the stance heel (m)
     edge_margin: float = 0.03  # a foothold on a tread starts this far past its edge (m)
     swing_height: float = 0.05  # lift of the heel path's middle (m)
     strike_speed: float = 0.05  # downward heel speed at the end of its path (m/s)
@@ -63,8 +63,8 @@ class WalkParams(eqx.Module):
     toe_horizon: float = 0.15
     height_drop: float = 0.06  # COM height below the standing one (m)
     height_horizon: float = 0.6
-    balance_kp: float = 4.0  # F = Kp (support - com) - Kv v  (1/s^2, 1/s)
-    balance_kv: float = 4.0
+    balance_kp: float = 6.0  # F = Kp (support - com) - Kv v  (1/s^2, 1/s)
+    balance_kv: float = 5.0
     support_x: float = 0.02  # the support point sits this far ahead of the ankle (m)
     shift_tol: float = 0.04  # COM this close to the landed foot's support point (m) ...
     shift_speed: float = 0.05  # ... and this slow (m/s) starts the next swing
