@@ -80,7 +80,8 @@ class WalkParams(eqx.Module):
     w_accel: float = 1e-2
     w_down: float = 0.0  # stance heel kept down (loose; its contacts normally do it)
     w_land: float = 30.0  # landed heel pressed down in double support
-    heel_off: float = 0.0  # 1: the rear heel may rise in double support (stairs)
+    heel_off: float = 0.0  # 1: the rear heel may rise in double support (TOE-OFF, stairs)
+    toe_off_at: float = 0.5  # ... once the COM is this fraction of the way to the front foot
     fall_height: float = 0.7  # torso COM height below which the figure has fallen (m)
 
 
@@ -254,13 +255,6 @@ def walking_controller(model: Model) -> A.Controller:
         A.add_equation("balance-single", weight=P(lambda p: p.w_balance)),
     ])
     walk.transition("LAUNCH", "SWING", A.after(lambda c: c.params.launch_time), swing_start)
-    # In double support the rear heel may rise (toe-off: the rear foot pivots on its toe,
-    # the toe joint free), so the rear leg reaches while the COM moves over the front foot.
-    walk.transition("SWING", "DOUBLE-SUPPORT", strike & A.Predicate(lambda c: c.params.heel_off > 0.5, "heel-off"), [
-        A.hold_contacts("{swing}_foot", "{swing}_toe", "{stance}_toe"),
-        A.lift_contacts("{stance}_foot"),
-        A.remove_equation("stance-toe", "stance-foot"),
-        *double_start])
     walk.transition("SWING", "DOUBLE-SUPPORT", strike, [
         A.hold_contacts("left_foot", "left_toe", "right_foot", "right_toe"),
         A.lift_contacts(),
@@ -271,7 +265,23 @@ def walking_controller(model: Model) -> A.Controller:
     ready = A.after(lambda c: c.params.double_support) & flat & A.per_binding(shifted)
     walk.transition("DOUBLE-SUPPORT", "SWING", ready | A.after(lambda c: c.params.max_double),
                     [A.swap_roles(), *swing_start])
-    for s in ("LAUNCH", "SWING", "DOUBLE-SUPPORT"):
+    # TOE-OFF (stairs): once the COM is toe_off_at of the way to the front foot, the rear
+    # heel may rise, the rear foot pivoting on its toe with the toe joint free, so the
+    # rear leg still reaches while the COM goes on over the higher foot.
+    def progress(r):
+        def fn(c):
+            rear, front = ankle_xy(c.inst, r.stance)[0], ankle_xy(c.inst, r.swing)[0]
+            u = (com.value(c.inst)[0] - rear) / jnp.maximum(front - rear, 1e-3)
+            return (c.params.heel_off > 0.5) & (u > c.params.toe_off_at)
+        return fn
+    walk.transition("DOUBLE-SUPPORT", "TOE-OFF", A.per_binding(progress, "toe-off"), [
+        A.hold_contacts("{swing}_foot", "{swing}_toe", "{stance}_toe"),
+        A.lift_contacts("{stance}_foot"),
+        A.remove_equation("stance-toe", "stance-foot"),
+    ])
+    walk.transition("TOE-OFF", "SWING", ready | A.after(lambda c: c.params.max_double),
+                    [A.swap_roles(), *swing_start])
+    for s in ("LAUNCH", "SWING", "DOUBLE-SUPPORT", "TOE-OFF"):
         walk.transition(s, "FALLEN", fallen, [A.remove_equation(
             "torso-orientation", "com-height-stance", "com-height-swing", "balance-single", "balance-double", "swing-heel", "swing-foot",
             "swing-toe", "stance-toe", "stance-knee", "stance-foot", "stance-heel-down", "swing-heel-down")])
