@@ -28,6 +28,8 @@ demand the contacts cannot meet is not met, and if balance is lost the figure fa
 
 from __future__ import annotations
 
+import dataclasses
+
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
@@ -83,6 +85,11 @@ class WalkParams(eqx.Module):
     heel_off: float = 0.0  # 1: the rear heel may rise in double support (TOE-OFF, stairs)
     toe_off_at: float = 0.5  # ... once the COM is this fraction of the way to the front foot
     fall_height: float = 0.7  # torso COM height below which the figure has fallen (m)
+
+
+def _limp(ctx):
+    """A fallen figure's joints go passive: nothing drives it any more (the fall shows)."""
+    return dataclasses.replace(ctx.state, actuated=jnp.zeros_like(ctx.state.actuated))
 
 
 def _pitch_quat(angle):
@@ -230,8 +237,8 @@ def walking_controller(model: Model) -> A.Controller:
         A.add_equation("stance-foot", target=jnp.array([1.0, 0.0, 0.0, 0.0]), horizon=P(lambda p: p.foot_horizon),
                        weight=P(lambda p: p.w_foot)),
         *toes,
-        A.add_equation("stance-heel-down", target=jnp.zeros(1), horizon=P(lambda p: p.foot_horizon),
-                       weight=P(lambda p: p.w_down)),
+        A.add_equation("stance-heel-down", target=lambda c: Point(f"{c.roles.stance}_foot", heels[c.roles.stance]).value(c.inst)[2:],
+                       horizon=P(lambda p: p.foot_horizon), weight=P(lambda p: p.w_down)),
         knee,
     ]
     fallen = A.Predicate(lambda c: c.inst.kin.pos[torso, 2] < c.params.fall_height, "torso-below-fall-height")
@@ -245,8 +252,9 @@ def walking_controller(model: Model) -> A.Controller:
         A.add_equation("balance-double", weight=P(lambda p: p.w_balance)),
         A.remove_equation("com-height-stance"),
         A.add_equation("com-height-swing", weight=P(lambda p: p.w_height)),
-        A.add_equation("swing-heel-down", target=jnp.zeros(1), horizon=P(lambda p: p.foot_horizon),
-                       weight=P(lambda p: p.w_land)),
+        # pressed down to where it struck (the tread's height on stairs)
+        A.add_equation("swing-heel-down", target=lambda c: Point(f"{c.roles.swing}_foot", heels[c.roles.swing]).value(c.inst)[2:],
+                       horizon=P(lambda p: p.foot_horizon), weight=P(lambda p: p.w_land)),
     ]
     walk = ctl.machine("walk", "START")
     walk.transition("START", "LAUNCH", A.TRUE, [
@@ -284,7 +292,8 @@ def walking_controller(model: Model) -> A.Controller:
     for s in ("LAUNCH", "SWING", "DOUBLE-SUPPORT", "TOE-OFF"):
         walk.transition(s, "FALLEN", fallen, [A.remove_equation(
             "torso-orientation", "com-height-stance", "com-height-swing", "balance-single", "balance-double", "swing-heel", "swing-foot",
-            "swing-toe", "stance-toe", "stance-knee", "stance-foot", "stance-heel-down", "swing-heel-down")])
+            "swing-toe", "stance-toe", "stance-knee", "stance-foot", "stance-heel-down", "swing-heel-down"),
+            A.remove_quadratic("accelerations"), A.call(_limp)])
     return ctl
 
 
@@ -344,7 +353,8 @@ class ClimbParams(WalkParams):
     swing_height: float = 0.06
     edge_margin: float = 0.012
     w_torso: float = 30.0
-    height_drop: float = 0.08
+    height_drop: float = 0.14
+    support_x: float = -0.02
     height_horizon: float = 0.8
     max_double: float = 4.0
 
