@@ -43,6 +43,11 @@ from newtonjax._step import Trajectory, _record, step as _core_step
 
 from ._lowlevel import Loose
 
+# A step past these has blown up (see `Program.step`).
+MAX_SPEED = 100.0  # m/s
+MAX_SPIN = 1000.0  # rad/s
+MAX_JOINT_ERROR = 0.1  # m
+
 # --- the context predicates and data callables see --------------------------------------
 
 
@@ -386,6 +391,7 @@ class ControlState(eqx.Module):
     released: jax.Array  # (n_contacts,) contacts released in the last step
     fired: jax.Array  # (n_events,) user events fired in the last step
     transitions: jax.Array  # () int32: transitions fired so far
+    diverged: jax.Array = None  # () bool: the simulation blew up; the state is kept as it was
 
 
 # --- the builder ------------------------------------------------------------------------
@@ -686,6 +692,7 @@ class Program:
             released=jnp.zeros(model.n_contacts, bool),
             fired=jnp.zeros(len(self.equations.events), bool),
             transitions=jnp.zeros((), jnp.int32),
+            diverged=jnp.zeros((), bool),
         )
         if model.n_contacts:  # points resting on the terrain at t = 0 start in contact
             geom = contact_geometry(model, kinematics(model, st.bodies))
@@ -867,7 +874,17 @@ class Program:
         new, info = _core_step(self.model, state, dt, equations=self.equations, params=params,
                                on_impact=on_impact if self.model.n_contacts else None)
         c = new.control
-        new = dataclasses.replace(new, control=dataclasses.replace(c, released=info.release, fired=info.event_fired))
+        # A blow-up (non-finite numbers, a body faster than MAX_SPEED, a joint coming apart)
+        # stops the simulation where it was, flagged, instead of feeding overflows to the
+        # solver; the rollout records it as a constraint error of inf.
+        b = new.bodies
+        finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(a)) for a in (b.pos, b.quat, b.vel, b.omega)]))
+        bad = (~finite | (jnp.max(jnp.abs(b.vel)) > MAX_SPEED) | (jnp.max(jnp.abs(b.omega)) > MAX_SPIN)
+               | ~(info.constraint_error < MAX_JOINT_ERROR))
+        diverged = c.diverged | bad
+        bodies = jax.tree.map(lambda old, nw: jnp.where(diverged, old, nw), state.bodies, new.bodies)
+        new = dataclasses.replace(new, bodies=bodies, control=dataclasses.replace(
+            c, released=info.release, fired=info.event_fired, diverged=diverged))
         return new, info
 
     def rollout(self, state, n_steps: int, dt, params=None, pushes=()):
@@ -886,7 +903,9 @@ def _rollout(program, state, n_steps, dt, params, pushes=()):
 
     def body(st, _):
         new, info = program.step(st, dt, params, pushes)
-        return new, (_record(model, eqs, new, info), new.control.machine)
+        rec = _record(model, eqs, new, info)
+        rec["constraint_error"] = jnp.where(new.control.diverged, jnp.inf, rec["constraint_error"])
+        return new, (rec, new.control.machine)
 
     final, (recs, machine) = jax.lax.scan(body, state, None, length=n_steps)
     first = _record(model, eqs, state, None)

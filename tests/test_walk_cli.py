@@ -111,22 +111,22 @@ def test_check_gait_bound_without_value(tmp_path, capsys):
 
 
 def test_params_json_round_trip(tmp_path):
-    p = WalkParams(speed=1.1, w_torso=42.0)
+    p = WalkParams(step_length=0.3, w_torso=42.0)
     path = tmp_path / "p.json"
     params_to_json(p, path)
     assert params_from_json(path) == p
     partial = tmp_path / "partial.json"
-    partial.write_text('{"speed": 1, "time_in_air": 0.5}')
+    partial.write_text('{"balance_kp": 7, "time_in_air": 0.5}')
     q = params_from_json(partial)
-    assert q.speed == 1.0 and isinstance(q.speed, float) and q.time_in_air == 0.5
+    assert q.balance_kp == 7.0 and isinstance(q.balance_kp, float) and q.time_in_air == 0.5
     assert q.w_torso == WalkParams().w_torso
 
 
 @pytest.mark.parametrize("text,needles", [
-    ('{"sped": 1.0}', ["unknown parameter 'sped'", "did you mean 'speed'"]),
-    ('{"speed": "fast"}', ["'speed' must be a finite number"]),
-    ('{"speed": true}', ["'speed' must be a finite number"]),
-    ('{"speed": 1.0,\n "time_in_air": }', ["not valid JSON", "line 2"]),
+    ('{"step_lenght": 1.0}', ["unknown parameter 'step_lenght'", "did you mean 'step_length'"]),
+    ('{"step_length": "far"}', ["'step_length' must be a finite number"]),
+    ('{"step_length": true}', ["'step_length' must be a finite number"]),
+    ('{"step_length": 1.0,\n "time_in_air": }', ["not valid JSON", "line 2"]),
     ('[1.0]', ["JSON object"]),
 ])
 def test_params_json_errors_name_the_file_and_key(tmp_path, text, needles):
