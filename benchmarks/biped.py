@@ -24,6 +24,9 @@ import sys
 import time
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+# benchmarks/controllers.py would shadow the `controllers` package: drop this folder.
+_here = os.path.dirname(os.path.abspath(__file__))
+sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _here]
 
 import jax  # noqa: E402
 import mujoco  # noqa: E402
