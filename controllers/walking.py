@@ -134,7 +134,7 @@ def walking_controller(model: Model) -> A.Controller:
             return balance(inst, support_point(inst, r.swing))
         return loose(LinearEquation("balance-double", ((1.0, Components(com, (0, 1))),), rhs), 3.0)
 
-    ground = _ground(model)
+    ground = _Ground(model)
     foot_len = _foot_length(model)
 
     def placement(r):
@@ -322,10 +322,6 @@ class _Ground:
             hit = (e > x - 0.5 * margin) & (e < x + foot_len + margin) & (jnp.abs(y - c[1]) <= h[1])
             out = jnp.where(hit, e + margin, out)
         return out
-
-
-def _ground(model):
-    return _Ground(model)
 
 
 def _foot_length(model: Model) -> float:

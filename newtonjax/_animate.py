@@ -25,6 +25,7 @@ from PIL import Image
 
 from ._mass import shape_trimesh
 from ._model import Model
+from ._math import quat_to_matrix
 from ._output import atomic_path, check_writable
 from ._spec import JOINT_DOF, ShapeSpec
 
@@ -95,14 +96,9 @@ def frame_indices(t, fps: float = 25, speed: float = 1.0, seconds: float | None 
 # --- geometry ---
 
 def _quat_matrices(q):
-    """(..., 3, 3) rotations of (..., 4) wxyz quaternions (normalised here)."""
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)
+    """(..., 3, 3) rotations of (..., 4) wxyz quaternions (normalised here), as numpy."""
+    q = np.asarray(q, float)
+    return np.asarray(quat_to_matrix(q / np.linalg.norm(q, axis=-1, keepdims=True)))
 
 
 def _box_quads(lo, hi, cell: float | None = None) -> np.ndarray:

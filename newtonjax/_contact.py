@@ -219,26 +219,7 @@ def _norm(v):
     return jnp.where(sq > 0, jnp.sqrt(jnp.where(sq > 0, sq, 1.0)), 0.0)
 
 
-def contact_groups(model) -> np.ndarray:
-    """Per contact slot, a group id: slots on bodies joined to each other (a foot and its
-    toe) share a group, so a HOLD is allowed while another point of the group pushes."""
-    a = np.array(model.contact_bodies[0], dtype=int)
-    parent = list(range(model.n_bodies + 1))
-
-    def find(i):
-        while parent[i] != i:
-            parent[i] = parent[parent[i]]
-            i = parent[i]
-        return i
-
-    has = set(a.tolist())
-    for p, c in zip(model.joint_parent, model.joint_child):
-        if p in has and c in has:
-            parent[find(p)] = find(c)
-    return np.array([find(int(b)) for b in a], dtype=int)
-
-
-def update_modes(geom: ContactGeom, mode, sdir, force, v_after, engage=True, hold=None, group=None):
+def update_modes(geom: ContactGeom, mode, sdir, force, v_after, engage=True, hold=None):
     """One active-set pass: release tensile contacts, stick <-> slide by the friction cone
     and the sliding velocity, and catch resting touch-downs. Returns (mode, sdir).
 
@@ -247,8 +228,7 @@ def update_modes(geom: ContactGeom, mode, sdir, force, v_after, engage=True, hol
     ends on a solution whose contacts pull.
 
     `hold` (per slot, bool): a tensile slot that may hold goes to HOLD instead of OFF while
-    another slot pushes; a HOLD when nothing pushes any more releases. (`group`, from
-    `contact_groups`, is accepted for callers that narrow this to a foot.)
+    another slot pushes; a HOLD when nothing pushes any more releases.
     """
     n = geom.normal
     fn = jnp.sum(force * n, -1)

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._assembly import assemble, make_instant
-from ._contact import (EDGE_FAR, HOLD, OFF, SPEED_TOL, STICK, TOUCH_TOL, contact_geometry, contact_groups,
+from ._contact import (EDGE_FAR, HOLD, OFF, SPEED_TOL, STICK, TOUCH_TOL, contact_geometry,
                        point_velocity_after, update_modes)
 from ._integrate import advance
 from ._kinematics import BodyState, kinematics
@@ -55,7 +55,6 @@ def solve_contacts(model, equations, state, params, dt, *, impulse=False, vn_tar
     inst = make_instant(model, equations, state, params)
 
     hold = None if impulse or state.contact_hold is None else state.contact_hold
-    group = contact_groups(model)
 
     def run(mode, sdir, engage=True):
         st = eqx.tree_at(lambda s: (s.contact_mode, s.contact_dir), state, (mode, sdir))
@@ -64,7 +63,7 @@ def solve_contacts(model, equations, state, params, dt, *, impulse=False, vn_tar
         h = 1.0 if impulse else dt
         v_after = point_velocity_after(system.geom, sol.acc, h, model)
         new_mode, new_sdir = update_modes(system.geom, mode, sdir, _contact_forces(model, layout, sol.x), v_after,
-                                          engage, hold, group if hold is not None else None)
+                                          engage, hold)
         if hold is not None:
             failed = (mode == HOLD) & (sol.residual > HOLD_RESIDUAL)
             new_mode = jnp.where(failed, OFF, new_mode)
