@@ -63,6 +63,10 @@ class ShapeSpec:
 
 @dataclasses.dataclass(frozen=True)
 class BodySpec:
+    """A rigid body: mass, inertia about its COM (body axes), its state at t = 0 (COM
+    position, wxyz orientation, velocity, world angular velocity), an optional shape,
+    and its contact geometry and surface (a `[[bodies]]` entry of a model file)."""
+
     name: str
     mass: float
     inertia: np.ndarray  # (3, 3) about the COM, body axes
@@ -146,6 +150,9 @@ class TerrainSpec:
 
 @dataclasses.dataclass(frozen=True)
 class ModelSpec:
+    """A whole model as a model file describes it: bodies, joints, springs, gravity, the
+    Baumgarte time, terrain and contact settings; `build_model` turns it into a `Model`."""
+
     name: str
     bodies: tuple[BodySpec, ...]
     joints: tuple[JointSpec, ...] = ()
