@@ -1,8 +1,10 @@
 """The `newtonjax` command line. It sits on top of newtonjax, controllers and tuning.
 
 Errors in what the user gave (model files, options, existing outputs) print one clear
-message and exit with status 2; a simulation that diverges exits with status 3. A Python
-traceback is shown only with `--debug`.
+message and exit with status 2; a simulation that diverges (non-finite numbers, exploding
+energy or constraint error) exits with status 3, one whose equations conflict (a solver
+residual) with status 4, after saving the state at the fault. A Python traceback is shown
+only with `--debug`.
 """
 
 from __future__ import annotations
@@ -15,12 +17,27 @@ import pathlib
 import sys
 import time
 
-EXIT_USAGE, EXIT_DIVERGED = 2, 3
+EXIT_USAGE, EXIT_DIVERGED, EXIT_CONFLICT = 2, 3, 4
 EXIT_OUT_OF_BOUNDS = 1
 
 
 class UserError(Exception):
     """A problem with the user's input, reported without a traceback."""
+
+
+class SimulationFault(Exception):
+    """A rollout that went wrong (`newtonjax._diagnose.Fault`): exit 3 when it diverged,
+    4 when its equations conflict."""
+
+    def __init__(self, fault, message: str):
+        super().__init__(message)
+        self.fault = fault
+
+
+def fault_state_path(out) -> pathlib.Path:
+    """Where `simulate --out X.npz` saves the state of a fault: X.fault.npz."""
+    out = pathlib.Path(out)
+    return out.with_name(out.stem + ".fault.npz")
 
 
 def _progress_printer(label: str):
@@ -56,25 +73,31 @@ def _cmd_simulate(args) -> int:
     import numpy as np
 
     import newtonjax as nj
-    from newtonjax._run import simulate
+    from newtonjax._diagnose import save_fault_state, simulate_checked
 
     if args.seconds <= 0:
         raise UserError(f"--seconds must be positive, got {args.seconds}")
     if args.dt <= 0:
         raise UserError(f"--dt must be positive, got {args.dt}")
-    # Refuse before the work, not after it.
-    nj._output.check_writable(args.out, args.force)
-    if args.plot:
-        nj._output.check_writable(args.plot, args.force)
+    # Refuse before the work, not after it (the fault file is written only on a fault).
+    fault_path = fault_state_path(args.out)
+    for path in (args.out, args.plot, fault_path):
+        if path:
+            nj._output.check_writable(path, args.force)
     model = nj.load_model(args.model)
     state = nj.init_state(model)
     t0 = time.perf_counter()
-    _final, traj, stats = simulate(model, state, args.seconds, args.dt, integrator=args.integrator,
-                                  progress=_progress_printer(f"simulate {model.name}"))
+    _final, traj, stats, fault = simulate_checked(model, state, args.seconds, args.dt, integrator=args.integrator,
+                                                  progress=_progress_printer(f"simulate {model.name}"))
     wall = time.perf_counter() - t0
     nj.save_trajectory(args.out, model, traj, force=args.force)
     if args.plot:
-        nj.plot_trajectory(model, traj, args.plot)
+        with nj._output.atomic_path(args.plot, args.force) as tmp:
+            nj.plot_trajectory(model, traj, tmp)
+    if fault is not None:
+        save_fault_state(fault_path, model, traj, fault, force=args.force)
+        raise SimulationFault(fault, f"{fault}\n  the trajectory up to it is in {args.out}, the state before and at "
+                                     f"the fault in {fault_path}")
     from newtonjax._events import event_log
 
     events = event_log(model, traj)
@@ -367,6 +390,9 @@ def main(argv=None) -> int:
         from newtonjax import ModelError, OutputExistsError
         from newtonjax._run import DivergenceError
 
+        if isinstance(err, SimulationFault):
+            print(f"newtonjax: error: {err}", file=sys.stderr)
+            return EXIT_CONFLICT if err.fault.kind == "residual" else EXIT_DIVERGED
         if isinstance(err, DivergenceError):
             print(f"newtonjax: error: {err}", file=sys.stderr)
             return EXIT_DIVERGED
