@@ -215,6 +215,25 @@ def _read_shape(t: _Table, base_dir: pathlib.Path):
     return shape, offset_given
 
 
+def _check_mesh_file(file: str) -> None:
+    """What makes a mesh file unusable before trimesh tries it: a folder, no permission to
+    read it, a format trimesh does not know."""
+    import os
+
+    import trimesh
+
+    path = pathlib.Path(file)
+    if path.is_dir():
+        raise ModelError(f"mesh file '{path}' is a folder, not a mesh file")
+    if path.exists() and not os.access(path, os.R_OK):
+        raise ModelError(f"mesh file '{path}' cannot be read (permission denied)")
+    formats = sorted(trimesh.available_formats())
+    if path.exists() and path.suffix.lower().lstrip(".") not in formats:
+        shown = ", ".join(f for f in ("stl", "obj", "ply", "off", "glb", "gltf") if f in formats)
+        raise ModelError(f"mesh file '{path}' has an unsupported format '{path.suffix or '(no suffix)'}' "
+                         f"(supported: {shown}, ...)")
+
+
 def _inertia(t: _Table):
     value = t.data["inertia"]
     if isinstance(value, list) and len(value) == 3 and all(isinstance(x, list) for x in value):
@@ -243,6 +262,7 @@ def _read_body(t: _Table, base_dir: pathlib.Path) -> BodySpec:
     props = None
     try:
         if shape is not None and shape.kind == "mesh":
+            _check_mesh_file(shape.file)
             mesh = load_mesh(shape.file, shape.scale)  # fails early on an unreadable file
             if need_mass or not offset_given:
                 props = mesh_mass_properties(mesh, rho, f"mesh file '{shape.file}'")
@@ -440,8 +460,16 @@ def load_model_spec(path) -> ModelSpec:
     **Returns:** the validated `ModelSpec`, with `source` set to `path`.
     """
     path = pathlib.Path(path)
+    if path.is_dir():
+        raise ModelError("is a folder, not a model file (give the .toml file in it)", file=str(path))
     try:
-        text = path.read_text(encoding="utf-8")
+        raw = path.read_bytes()
     except OSError as err:
         raise ModelError(f"cannot read the model file ({err.strerror})", file=str(path)) from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as err:
+        line = raw[: err.start].count(b"\n") + 1
+        raise ModelError(f"not UTF-8 text (byte 0x{raw[err.start]:02x} at line {line}): TOML files are "
+                         "UTF-8; re-save it as UTF-8", file=str(path), line=line) from None
     return loads_model_spec(text, source=str(path))

@@ -361,21 +361,94 @@ BAD = [
      None, "contact_exclude", "expected body-name pairs"),
     ("max_contacts_type", ('name = "bad"', 'name = "bad"\nmax_contacts = 4.0'), None,
      "max_contacts", "expected an integer"),
+    # --- issue 8: more wrong types, missing fields, typos, degenerate axes, meshes ---
+    ("bodies_string", (BASE, 'name = "bad"\nbodies = "upper"\n'), None, "bodies",
+     "expected an array of tables ([[bodies]]), got a string ('upper')"),
+    ("bodies_table", (BASE, 'name = "bad"\n[bodies]\nname = "a"\n'), None, "bodies",
+     "expected an array of tables ([[bodies]]), got a table"),
+    ("mass_bool", ("mass = 1.0\ninertia", "mass = true\ninertia"), UPPER, "mass",
+     "expected a number, got a boolean (True)"),
+    ("name_type", ('name = "upper"', "name = 3"), "bodies[0]", "name",
+     "expected a string, got an integer (3)"),
+    ("gravity_len", ('name = "bad"', 'name = "bad"\ngravity = [0.0, -9.81]'), None, "gravity",
+     "expected an array of 3 numbers"),
+    ("baumgarte_negative", ('name = "bad"', 'name = "bad"\nbaumgarte_time = -0.01'), None,
+     "baumgarte_time", "must be a positive finite number"),
+    ("axis_string", ("axis = [0.0, 1.0, 0.0]", 'axis = "y"'), SHOULDER, "axis",
+     "expected an array of 3 numbers, got a string ('y')"),
+    ("joint_kind_type", ('kind = "revolute"', "kind = 1"), SHOULDER, "kind",
+     "expected a string, got an integer (1)"),
+    ("joint_missing_kind", ('kind = "revolute"\nparent = "world"', 'parent = "world"'), SHOULDER,
+     "kind", "missing required field 'kind'"),
+    ("joint_missing_parent", ('parent = "world"\n', ""), SHOULDER, "parent",
+     "missing required field 'parent'"),
+    ("joint_missing_anchor", ("anchor = [0.0, 0.0, 0.0]\n", ""), SHOULDER, "anchor",
+     "missing required field 'anchor'"),
+    ("joint_typo", ("anchor = [0.0, 0.0, 0.0]", "ancor = [0.0, 0.0, 0.0]"), SHOULDER, "ancor",
+     "did you mean 'anchor'?"),
+    ("spring_typo", ("", (SPRING % "lower").replace("stiffness", "stifness")), "springs[0] 's'",
+     "stifness", "did you mean 'stiffness'?"),
+    ("spring_missing", ("", (SPRING % "lower").replace("stiffness = 1.0\n", "")), "springs[0] 's'",
+     "stiffness", "missing required field 'stiffness'"),
+    ("spring_negative", ("", (SPRING % "lower").replace("1.0", "-1.0")), "springs[0] 's'",
+     "stiffness", "non-negative"),
+    ("shape_typo", ("position = [0.0, 0.0, -0.5]", 'position = [0.0, 0.0, -0.5]\n'
+                    'shape = { kind = "sphere", radus = 0.1 }'), UPPER, "shape.radus",
+     "did you mean 'radius'?"),
+    ("shape_missing_kind", ("position = [0.0, 0.0, -0.5]",
+                            "position = [0.0, 0.0, -0.5]\nshape = { radius = 0.1 }"), UPPER,
+     "shape.kind", "missing required field 'shape.kind'"),
+    ("tiny_axis", ("axis = [0.0, 1.0, 0.0]", "axis = [0.0, 1e-300, 0.0]"), SHOULDER, "axis",
+     "joint axis is zero"),
+    ("prismatic_zero_axis", _as_kind(SHOULDER_LINES, "prismatic", "axis = [0.0, 0.0, 0.0]"),
+     SHOULDER, "axis", "joint axis is zero"),
+    ("axis_on_spherical", ('kind = "revolute"\nparent = "world"', 'kind = "spherical"\nparent = "world"'),
+     SHOULDER, "axis", "a spherical joint takes no 'axis'"),
+    ("inertia_zero", ("[0.084, 0.084, 0.0004]", "[0.0, 0.0, 0.0]"), UPPER, "inertia",
+     "positive definite"),
+    ("inertia_shape", ("[0.084, 0.084, 0.0004]", "[[1, 0, 0], [0, 1, 0]]"), UPPER, "inertia",
+     "expected 3 principal moments or a 3x3 array"),
+    ("mass_zero", ("mass = 1.0\ninertia", "mass = 0.0\ninertia"), UPPER, "mass",
+     "must be a positive finite number, got 0.0"),
+    ("density_negative", ("mass = 1.0\ninertia = [0.084, 0.084, 0.0004]",
+                          'shape = { kind = "sphere", radius = 0.1 }\ndensity = -5.0'), UPPER,
+     "density", "must be a positive number"),
+    ("duplicate_key", ("mass = 1.0\ninertia", "mass = 1.0\nmass = 2.0\ninertia"), None, None,
+     ":5: TOML syntax error: Cannot overwrite a value"),
+    ("mesh_folder", ("mass = 1.0\ninertia = [0.084, 0.084, 0.0004]\nposition = [0.0, 0.0, -0.5]",
+                     MESH % "meshes"), UPPER, "shape.file", "is a folder, not a mesh file"),
+    ("mesh_format", ("mass = 1.0\ninertia = [0.084, 0.084, 0.0004]\nposition = [0.0, 0.0, -0.5]",
+                     MESH % "mesh.txt"), UPPER, "shape.file", "unsupported format '.txt'"),
+    ("mesh_open_for_inertia", ("inertia = [0.084, 0.084, 0.0004]\nposition = [0.0, 0.0, -0.5]",
+                               MESH % "open.stl"), UPPER, "shape.file",
+     "not watertight, so it has no volume to take mass properties from"),
 ]
+
+
+def _bad_text(case) -> str:
+    """The model text of a BAD case: BASE with (old -> new) replaced once, or new appended."""
+    name, (old, new) = case[0], case[1]
+    if old:
+        assert BASE.count(old) >= 1, f"case {name} does not apply to BASE"
+        return BASE.replace(old, new, 1)
+    return BASE + new
+
+
+def _bad_meshes(folder):
+    """The mesh files the BAD cases name: garbage, an open box, a folder, a text file."""
+    (folder / "garbage.stl").write_text("this is not a mesh\n")
+    open_box = trimesh.creation.box(extents=(1, 1, 1))
+    open_box.update_faces(np.arange(len(open_box.faces)) > 0)  # drop one triangle
+    open_box.export(folder / "open.stl")
+    (folder / "meshes").mkdir(exist_ok=True)
+    (folder / "mesh.txt").write_text("1 2 3\n")
 
 
 @pytest.mark.parametrize("case", BAD, ids=[c[0] for c in BAD])
 def test_bad_model(case, tmp_path):
     name, (old, new), entry, field, part = case
-    if old:
-        assert BASE.count(old) >= 1, f"case {name} does not apply to BASE"
-        text = BASE.replace(old, new, 1)
-    else:
-        text = BASE + new
-    (tmp_path / "garbage.stl").write_text("this is not a mesh\n")
-    open_box = trimesh.creation.box(extents=(1, 1, 1))
-    open_box.update_faces(np.arange(len(open_box.faces)) > 0)  # drop one triangle
-    open_box.export(tmp_path / "open.stl")
+    text = _bad_text(case)
+    _bad_meshes(tmp_path)
     path = _write(tmp_path, text)
     with pytest.raises(ModelError) as info:
         load_model_spec(path)
@@ -407,6 +480,29 @@ def test_validate_python_spec():
 def test_missing_file(tmp_path):
     with pytest.raises(ModelError, match="nothing.toml.*cannot read"):
         load_model_spec(tmp_path / "nothing.toml")
+    with pytest.raises(ModelError, match="is a folder, not a model file"):
+        load_model_spec(tmp_path)
+
+
+def test_not_utf8(tmp_path):
+    path = tmp_path / "latin1.toml"
+    path.write_bytes(BASE.replace('"lower"', '"l\xf6wer"', 1).encode("latin-1"))
+    with pytest.raises(ModelError) as info:
+        load_model_spec(path)
+    line = BASE.splitlines().index('name = "lower"') + 1
+    assert info.value.line == line
+    assert str(info.value) == f"{path}:{line}: not UTF-8 text (byte 0xf6 at line {line}): TOML files are UTF-8; " \
+                              "re-save it as UTF-8"
+
+
+def test_open_mesh_with_given_mass_properties_loads(tmp_path):
+    """A mesh that is not watertight is fine for drawing and contact when nothing is
+    computed from its volume (mass, inertia and offset given)."""
+    _bad_meshes(tmp_path)
+    text = BASE.replace("position = [0.0, 0.0, -0.5]", 'position = [0.0, 0.0, -0.5]\n'
+                        'shape = { kind = "mesh", file = "open.stl", offset = [0.0, 0.0, 0.0] }', 1)
+    (body, _) = load_model_spec(_write(tmp_path, text)).bodies
+    assert body.mass == 1.0 and body.shape.file == str(tmp_path / "open.stl")
 
 
 # --- the examples are consistent at t = 0 ---
