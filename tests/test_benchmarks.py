@@ -1,0 +1,119 @@
+"""The benchmark harness's plumbing (issue 9): `benchmarks/run.py --smoke` end to end on one
+scene, the MuJoCo translation of our contact scenes, the paired-ratio timing and the
+report's target verdicts. The timings themselves are not asserted (the machine is shared)."""
+
+import importlib.util
+import json
+import pathlib
+import sys
+
+import mujoco
+import numpy as np
+import pytest
+
+import newtonjax as nj
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+
+
+def _load(name, path):
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="module")
+def run():
+    return _load("bench_run", ROOT / "benchmarks" / "run.py")
+
+
+def test_interleave_pairs_ratios_per_round(run):
+    common = run.common
+    times = {"a": iter([9.0, 1.0, 2.0, 3.0]), "b": iter([9.0, 2.0, 4.0, 12.0])}
+    cases = {k: common.Case(lambda k=k: next(times[k]), work=10) for k in times}
+    out = common.interleave(cases, repeats=3, peer="a")
+    assert out["b"]["median_s"] == 4.0 and out["b"]["min_s"] == 2.0 and out["b"]["max_s"] == 12.0
+    assert out["b"]["compile_s"] == 5.0  # the first call less the median
+    assert out["b"]["rate"] == 10 / 4.0
+    # Paired per round: 2/1, 4/2, 12/3 -> median 2, min 2, max 4 (not 4 / 2 of the medians).
+    assert (out["b"]["ratio_vs_peer"], out["b"]["ratio_vs_peer_min"], out["b"]["ratio_vs_peer_max"]) == (2.0, 2.0, 4.0)
+    assert out["a"]["ratio_vs_peer"] == 1.0
+
+
+def test_contact_points_become_spheres_resting_on_their_points(run):
+    spec = nj.load_model_spec(nj.example_path("biped"))
+    m = run.common.mujoco_spec_with_contact(spec, 1e-3).compile()
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    model = nj.build_model(spec)
+    # Masses survive (the geoms carry none), and every contact point is one small sphere.
+    np.testing.assert_allclose(m.body_mass[1:].sum(), sum(b.mass for b in spec.bodies), rtol=1e-12)
+    spheres = [g for g in range(m.ngeom) if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_SPHERE]
+    assert len(spheres) == model.n_contacts == 8
+    lowest = np.sort(d.geom_xpos[spheres, 2] - m.geom_size[spheres, 0])
+    pos, quat = np.asarray(model.init_pos), np.asarray(model.init_quat)
+    body, local = np.asarray(model.contact_body), np.asarray(model.contact_local)
+    from mujoco_helpers import quat_to_matrix
+    ours = np.sort([pos[b, 2] + (quat_to_matrix(quat[b]) @ p)[2] for b, p in zip(body, local)])
+    np.testing.assert_allclose(lowest, ours, atol=1e-12)
+    # Only contact geoms and the floor collide, and not with each other.
+    plane = [g for g in range(m.ngeom) if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_PLANE]
+    assert len(plane) == 1 and m.geom_conaffinity[plane[0]] == 1 and m.geom_contype[plane[0]] == 0
+    assert all(m.geom_contype[g] == 1 and m.geom_conaffinity[g] == 0 for g in spheres)
+    assert not m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT
+
+
+def test_ball_restitution_is_a_damping_ratio(run):
+    spec = nj.load_model_spec(nj.example_path("bouncing_ball"))
+    m = run.common.mujoco_spec_with_contact(spec, 1e-3).compile()
+    e = spec.bodies[0].restitution
+    zeta = -np.log(e) / np.sqrt(np.pi**2 + np.log(e) ** 2)
+    np.testing.assert_allclose(m.geom_solref[:, 1], zeta, rtol=1e-12)
+    assert m.geom_type[1] == mujoco.mjtGeom.mjGEOM_SPHERE and m.geom_size[1, 0] == spec.bodies[0].shape.radius
+
+
+def test_smoke_run_writes_results_and_table(run, tmp_path):
+    js, md = tmp_path / "r.json", tmp_path / "r.md"
+    res = run.main(["--smoke", "--scenes", "bouncing_ball", "--json", str(js), "--md", str(md)])
+    assert not res["errors"], res["errors"]
+    saved = json.loads(js.read_text())
+    assert saved["config"]["mode"] == "smoke" and saved["meta"]["cpu_model"]
+    assert saved["meta"]["versions"]["jax"] and saved["meta"]["versions"]["mujoco"] == mujoco.__version__
+    sc = saved["scenes"]["bouncing_ball"]
+    assert sc["n_contacts"] == 1 and set(sc["engines"]) >= {"newtonjax", "mujoco mj_step loop"}
+    for eng, r in sc["engines"].items():
+        assert r["steps"] == 20 and r["run_min_s"] <= r["run_s"] <= r["run_max_s"], eng
+        assert r["steps_per_s_min"] <= r["steps_per_s"] <= r["steps_per_s_max"]
+        if eng != "newtonjax":
+            assert 0 < r["newtonjax_over_this_min"] <= r["newtonjax_over_this"] <= r["newtonjax_over_this_max"]
+    # The timed rollouts did what the scene says: the ball is falling (20 ms: 2 mm) in both.
+    ch = sc["checks"]
+    assert ch["newtonjax_finite"]
+    z0 = 1.1 - 0.5 * 9.81 * 0.02**2
+    assert abs(ch["newtonjax_final_z0"] - z0) < 1e-4 and abs(ch["mujoco_final_z0"] - z0) < 1e-4
+    text = md.read_text()
+    assert "--smoke run" in text and "| bouncing_ball | 1 | 1 | 20 | newtonjax |" in text
+
+
+def test_targets_and_markdown_from_results(run):
+    res = {"scenes": {"tree9": {"n_bodies": 9, "n_contacts": 0, "engines": {
+        "newtonjax": {"steps": 10, "compile_s": 1.0, "steps_per_s": 100.0, "steps_per_s_min": 90.0,
+                      "steps_per_s_max": 110.0, "us_per_step": 1e4},
+        "mujoco mj_step loop": {"steps": 10, "compile_s": 0.0, "steps_per_s": 600.0, "steps_per_s_min": 500.0,
+                                "steps_per_s_max": 700.0, "us_per_step": 1e3, "newtonjax_over_this": 6.0,
+                                "newtonjax_over_this_min": 5.5, "newtonjax_over_this_max": 7.0},
+        "mjx (CPU)": {"steps": 10, "compile_s": 9.0, "steps_per_s": 50.0, "steps_per_s_min": 40.0,
+                      "steps_per_s_max": 60.0, "us_per_step": 2e4, "newtonjax_over_this": 0.5,
+                      "newtonjax_over_this_min": 0.4, "newtonjax_over_this_max": 0.6}}}}}
+    t = run.targets(res)
+    assert t["tree9_vs_mujoco_c"]["measured"] == 6.0 and not t["tree9_vs_mujoco_c"]["met"]
+    assert t["tree9_vs_mjx"]["met"] and "walking_20s_wall_s" not in t
+    res.update(targets=t, load_average_end=[0.0, 0.0, 0.0], config={"mode": "quick", "repeats": 3},
+               meta={"date": "d", "cpu_model": "cpu", "cpu_count": 2, "usable_cores": 2, "load_average": [1.0] * 3,
+                     "versions": {"jax": "x"}, "git_commit": "c"})
+    text = run.markdown(res)
+    assert "**--quick run**" in text
+    assert "| passive tree within 5x of MuJoCo C per step (mj_step loop) | 6 | no |" in text
+    assert "| tree9 | 9 | 0 | 10 | mjx (CPU) | 9 | 50 [40, 60] | 20,000 | 0.5x [0.4, 0.6] |" in text
