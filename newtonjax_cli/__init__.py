@@ -367,6 +367,10 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("dir", metavar="DIR", help="a run's output folder (or its metrics.json)")
     g.add_argument("--no-fall", action="store_true", help="require fell == false")
     g.set_defaults(func=_cmd_check_gait, bounds=[])
+
+    from ._tune import add_parsers as _add_tune_parsers  # tune, stability (issue 6)
+
+    _add_tune_parsers(sub)
     return p
 
 

@@ -1,0 +1,216 @@
+"""`newtonjax tune CONFIG.toml --out DIR` and `newtonjax stability --params FILE.json` (issue 6)."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import sys
+import time
+
+TUNE_FILES = ("params.json", "history.json", "loss.png", "summary.json")
+
+
+def _table(rows):
+    width = max(len(str(k)) for k, *_ in rows)
+    return "\n".join(f"  {str(k):<{width}}  " + "  ".join(f"{v}" for v in vs) for k, *vs in rows)
+
+
+def _fmt(v):
+    if v is None:
+        return "n/a"
+    if isinstance(v, bool):
+        return str(v).lower()
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    return str(v)
+
+
+def _evaluate(objective, params):
+    import equinox as eqx
+
+    global _EVALUATE
+    if _EVALUATE is None:
+        _EVALUATE = eqx.filter_jit(lambda o, p: o.loss(p))
+    return _EVALUATE(objective, params)
+
+
+_EVALUATE = None
+
+
+def cmd_tune(args) -> int:
+    """Run a tune config; write params.json, history.json, loss.png, summary.json into --out."""
+    from newtonjax._output import check_writable, save_json
+    from tuning import all_fields, load_history, tune
+    from tuning._config import load_config
+    from tuning._plots import plot_history
+
+    cfg = load_config(args.config)
+    out = pathlib.Path(args.out)
+    files = {n: out / n for n in TUNE_FILES}
+    resume = None
+    if args.resume:
+        if not files["history.json"].exists():
+            raise ValueError(f"--resume: {files['history.json']} does not exist (nothing to resume)")
+        resume = load_history(files["history.json"])
+    for p in files.values():  # refuse before the work, not after it
+        check_writable(p, args.force or args.resume)
+    out.mkdir(parents=True, exist_ok=True)
+    names = [t.name for t in cfg.objective.terms]
+    print(f"newtonjax tune: {cfg.path} ({cfg.name}; {cfg.solver}; {cfg.space.size} parameters: "
+          f"{', '.join(cfg.space.names)}; horizons {', '.join(f'{s.n_steps * cfg.objective.scenario.dt:g} s' for s in cfg.stages)})",
+          flush=True)
+    t0 = time.perf_counter()
+    result = tune(cfg.objective, cfg.space, cfg.params0, solver=cfg.solver, stages=cfg.stages, rtol=cfg.rtol,
+                  atol=cfg.atol, autodiff=cfg.autodiff, progress=not args.quiet, key_metrics=names,
+                  history_path=files["history.json"], resume=resume)
+    tune_time = time.perf_counter() - t0
+    # Before and after on the final horizon (the first iterations may have run on shorter ones).
+    evaluate = (lambda p: _evaluate(cfg.objective, p))
+    summary = {"config": str(cfg.path), "problem": cfg.name, "solver": cfg.solver, "autodiff": cfg.autodiff,
+               "horizon": cfg.objective.scenario.seconds, "stop_reason": result.stop_reason,
+               "iterations": result.iterations, "evaluations": result.evaluations, "wall_time": tune_time,
+               "tuned": list(cfg.space.names)}
+    for label, params in (("before", cfg.params0), ("after", result.params)):
+        loss, aux = evaluate(params)
+        summary[label] = {"loss": float(loss), "metrics": {k: float(v) for k, v in aux["metrics"].items()},
+                          "params": cfg.space.as_dict(params)}
+    if cfg.verify_seconds and cfg.name == "walk":
+        from controllers.biped_run import run_walk
+
+        for label, params in (("before", cfg.params0), ("after", result.params)):
+            _, _, m = run_walk(seconds=cfg.verify_seconds, params=params, out=out / f"walk_{label}", animate=False,
+                               progress=False, force=True, dt=cfg.objective.scenario.dt)
+            summary[label]["walk"] = {k: m[k] for k in ("fell", "time_to_fall", "distance", "mean_speed", "steps",
+                                                        "torso_pitch_rms", "peak_joint_torque", "cost_of_transport")}
+    save_json(files["params.json"], all_fields(result.params), force=True)
+    save_json(files["summary.json"], summary, force=True)
+    plot_history(result.history, files["loss.png"], force=True, metrics=names)
+    rows = [("", "before", "after"), ("loss", _fmt(summary["before"]["loss"]), _fmt(summary["after"]["loss"]))]
+    rows += [(k, _fmt(summary["before"]["metrics"][k]), _fmt(summary["after"]["metrics"][k])) for k in names]
+    rows += [(k, _fmt(summary["before"]["params"][k]), _fmt(summary["after"]["params"][k])) for k in cfg.space.names]
+    if "walk" in summary["after"]:
+        for k in summary["after"]["walk"]:
+            rows.append((f"walk {cfg.verify_seconds:g} s: {k}", _fmt(summary["before"]["walk"][k]),
+                         _fmt(summary["after"]["walk"][k])))
+    print(_table(rows))
+    print(f"  stop: {result.stop_reason}; {result.iterations} iterations, {result.evaluations} rollouts, "
+          f"{tune_time:.1f} s")
+    print(f"wrote {out}/: {', '.join(TUNE_FILES)}")
+    return 0
+
+
+def cmd_stability(args) -> int:
+    """Floquet multipliers of the walk with a params file, printed and drawn against the unit circle."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    from controllers.biped_run import params_from_json, setup
+    from newtonjax._output import check_writable, save_json
+    from tuning import BipedStrideMap, find_fixed_point, multipliers
+    from tuning._plots import plot_multipliers
+
+    out = pathlib.Path(args.out)
+    png, js = out / "multipliers.png", out / "stability.json"
+    for p in (png, js):
+        check_writable(p, args.force)
+    params = params_from_json(args.params) if args.params else None
+    model, program = setup()
+    if params is None:
+        from controllers.walking import WalkParams
+
+        params = WalkParams()
+    import jax
+
+    params = jax.tree.map(lambda x: jnp.asarray(x, float), params)
+    smap = BipedStrideMap(program, params, args.dt, side=args.side, n_max=round(args.max_stride / args.dt))
+    t0 = time.perf_counter()
+    tmpl, found = smap.find_template(args.strides)
+    if not found:
+        raise ValueError(f"no touch-down of the {args.side} foot within {args.max_stride:g} s per stride: "
+                         "the gait does not step (or falls); see `newtonjax walk --params ...`")
+    x0 = smap.section(tmpl)
+    P = jax.jit(lambda x: smap(x))
+    x1, aux = P(x0)
+    if not bool(aux["found"]):
+        raise ValueError("the stride from the sampled touch-down found no next touch-down: the gait is not periodic")
+    residual = float(jnp.linalg.norm(x1 - x0))
+    result = "not run (--fixed-point finds it)"
+    x_star = x1
+    if args.fixed_point:
+        x_star, res, r = find_fixed_point(lambda x, a: P(x), x1, max_steps=args.newton_steps)
+        import optimistix as optx
+
+        result = "converged" if res == optx.RESULTS.successful else f"not converged: {optx.RESULTS[res]}"
+        residual = float(r)
+    B = smap.tangent_basis(x_star)
+    f = jax.jit(lambda v: jax.jvp(lambda x: P(x)[0], (x_star,), (v,))[1])
+    cols = [np.asarray(f(jnp.asarray(B[:, k]))) for k in range(B.shape[1])]
+    J = B.T @ np.stack(cols, 1)
+    mu = multipliers(J)
+    fd_rows = []
+    rng = np.random.default_rng(0)
+    for k in range(args.fd_directions):
+        v = B @ rng.standard_normal(B.shape[1])
+        v /= np.linalg.norm(v)
+        h = args.fd_step
+        fd = (np.asarray(P(x_star + h * v)[0]) - np.asarray(P(x_star - h * v)[0])) / (2 * h)
+        ad = np.asarray(f(jnp.asarray(v)))
+        fd_rows.append(float(np.linalg.norm(fd - ad) / max(np.linalg.norm(ad), 1e-300)))
+    wall = time.perf_counter() - t0
+    rho = float(np.max(np.abs(mu)))
+    data = {"params": args.params, "side": args.side, "dt": args.dt, "strides_before": args.strides,
+            "stride_time": float(aux["stride_time"]), "periodicity_residual": residual, "fixed_point": result,
+            "tangent_dimension": int(B.shape[1]), "multipliers_real": [float(m.real) for m in mu],
+            "multipliers_imag": [float(m.imag) for m in mu], "spectral_radius": rho, "stable": rho < 1,
+            "fd_relative_errors": fd_rows, "fd_step": args.fd_step, "wall_time": wall}
+    save_json(js, data, force=args.force)
+    plot_multipliers(mu, png, force=args.force)
+    print(f"newtonjax stability: {args.params or 'default parameters'} ({args.side} foot touch-downs)")
+    print(_table([("stride time", f"{data['stride_time']:.3f} s"),
+                  ("periodicity residual |P(x) - x|", f"{residual:.3e}"),
+                  ("fixed point", result),
+                  ("tangent space", f"{B.shape[1]} directions (of {x0.size}: joints, unit quaternions)"),
+                  ("spectral radius", f"{rho:.4f} ({'stable: all inside the unit circle' if rho < 1 else 'NOT stable'})"),
+                  ("FD check (rel. error of J v)", ", ".join(f"{e:.2e}" for e in fd_rows) or "not run"),
+                  ("wall time", f"{wall:.1f} s")]))
+    print("  multipliers (|mu|, largest first):")
+    for m in mu[: args.show]:
+        print(f"    {m.real:+.5f} {m.imag:+.5f}i   |mu| = {abs(m):.5f}")
+    print(f"wrote {png} and {js}")
+    return 0
+
+
+def add_parsers(sub) -> None:
+    """Register the `tune` and `stability` subcommands on an argparse subparsers object."""
+    t = sub.add_parser("tune", help="tune controller parameters by gradient (a TOML config) and write the results",
+                       description="Tune the parameters a TOML config names (see tuning/_config.py and "
+                                   "configs/*.toml); write DIR/params.json (readable by `newtonjax walk --params`), "
+                                   "history.json, loss.png and summary.json (before/after).")
+    t.add_argument("config", metavar="CONFIG.toml")
+    t.add_argument("--out", required=True, metavar="DIR")
+    t.add_argument("--resume", action="store_true", help="continue from DIR/history.json")
+    t.add_argument("--quiet", action="store_true", help="no per-iteration progress lines")
+    t.add_argument("--force", action="store_true", help="overwrite existing outputs")
+    t.set_defaults(func=cmd_tune)
+
+    s = sub.add_parser("stability", help="Floquet multipliers of the walk (stride map at touch-downs)",
+                       description="The stride map (state at successive touch-downs of one foot) of the walk with "
+                                   "the given parameters, its Jacobian by forward-mode autodiff on the constraint "
+                                   "manifold's tangent space, the multipliers printed and drawn against the unit "
+                                   "circle, and a finite-difference check of Jacobian-vector products.")
+    s.add_argument("--params", metavar="FILE.json", help="parameters (default: the walk defaults)")
+    s.add_argument("--dt", type=float, default=1e-3)
+    s.add_argument("--side", choices=("right", "left"), default="right")
+    s.add_argument("--strides", type=int, default=2, help="touch-downs to walk before the sampled one (default 2)")
+    s.add_argument("--max-stride", type=float, default=6.0, help="longest stride searched (s)")
+    s.add_argument("--fixed-point", action="store_true", help="find the fixed point (optimistix Newton) first")
+    s.add_argument("--newton-steps", type=int, default=5)
+    s.add_argument("--fd-directions", type=int, default=2, help="random directions of the FD check (0: none)")
+    s.add_argument("--fd-step", type=float, default=1e-6)
+    s.add_argument("--show", type=int, default=12, help="multipliers printed")
+    s.add_argument("--out", default="out/stability", metavar="DIR")
+    s.add_argument("--force", action="store_true")
+    s.set_defaults(func=cmd_stability)
+
+
+__all__ = ["add_parsers", "cmd_stability", "cmd_tune"]

@@ -1,0 +1,274 @@
+"""The tuning package (issue 6): bounded parameters, the tuning loop (every solver, failed
+trial points, history and resume), a real rollout's loss decreasing under BFGS, Floquet
+multipliers of a limit cycle with a known multiplier (autodiff, reverse mode, central
+differences, the fixed point by root finding), the `tune` command, vmap and sharding.
+
+The biped's gradients (several heel strikes, forward vs reverse vs central differences)
+are in tests/test_tuning_biped.py (slow: the biped's compile alone takes most of a minute).
+"""
+
+import json
+import math
+import os
+import subprocess
+import sys
+import textwrap
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import tuning
+from newtonjax_cli import main
+from tuning import _stability as S
+from tuning._config import config_from_dict
+
+# --- bounded parameters -------------------------------------------------------------------
+
+
+class Two(eqx.Module):
+    a: float = 0.3
+    b: float = 2.0
+    c: float = -1.0
+    d: float = 5.0
+
+
+def test_param_space_maps_back_and_respects_bounds():
+    space = tuning.ParamSpace(Two(), [tuning.Bounded("a", 0.0, 1.0), tuning.Bounded("b", lower=0.5),
+                                      tuning.Bounded("c", upper=0.0), tuning.Bounded("d", scale=2.0)])
+    z = space.unconstrained(Two())
+    back = space.params(z)
+    for n in "abcd":
+        assert float(getattr(back, n)) == pytest.approx(getattr(Two(), n), rel=1e-12)
+    extreme = space.values(jnp.array([40.0, -40.0, 40.0, 3.0]))
+    assert 0.0 < float(extreme[0]) <= 1.0 and float(extreme[1]) >= 0.5 and float(extreme[2]) <= 0.0
+    assert float(extreme[3]) == pytest.approx(6.0)
+    with pytest.raises(ValueError, match="unknown parameter 'e'"):
+        tuning.ParamSpace(Two(), [tuning.Bounded("e", 0.0, 1.0)])
+    with pytest.raises(ValueError, match="not strictly inside"):
+        space.unconstrained({"a": 1.5, "b": 1.0, "c": -1.0, "d": 0.0})
+
+
+# --- the loop, on an analytic objective ---------------------------------------------------
+
+
+class _Scn(eqx.Module):
+    n_steps: int = eqx.field(static=True, default=10)
+    seconds: float = eqx.field(static=True, default=1.0)
+
+
+class Rosenbrock(eqx.Module):
+    """Rosenbrock in (a, b) (or a round bowl, with `bowl`), with a wall: +inf (a failed
+    rollout) where a > wall."""
+
+    scenario: _Scn = _Scn()
+    wall: float = eqx.field(static=True, default=math.inf)
+    bowl: bool = eqx.field(static=True, default=False)
+
+    def with_steps(self, n):
+        return self
+
+    def residuals(self, p, args=None):
+        r = jnp.stack([1.0 - p.a, (1.0 if self.bowl else 10.0) * (p.b - (1.0 if self.bowl else p.a**2))])
+        bad = p.a > self.wall
+        return jnp.where(bad, 1e6, r), {"loss": jnp.sum(r * r), "metrics": {"a": p.a, "b": p.b}}
+
+    def loss(self, p, args=None):
+        r, aux = self.residuals(p, args)
+        loss = jnp.where(p.a > self.wall, jnp.inf, jnp.sum(r * r))
+        return loss, aux
+
+
+SPACE2 = tuning.ParamSpace(Two(a=-1.0, b=1.0), [tuning.Bounded("a"), tuning.Bounded("b")])
+
+
+@pytest.mark.parametrize("solver", ["bfgs", "lm", "nelder_mead"])  # lbfgsb: test_tuning_slow.py
+def test_every_solver_lowers_the_loss(solver):
+    res = tuning.tune(Rosenbrock(), SPACE2, solver=solver, max_steps=40, progress=False)
+    start = res.history[0]["loss"]
+    assert start == pytest.approx(4.0)  # (1 - (-1))^2 + 100 (1 - 1)^2
+    assert res.loss < 0.5 * start
+    assert all(e["loss"] is not None for e in res.history)
+
+
+def test_infinite_trial_losses_are_rejected_and_the_loop_ends_cleanly():
+    # The minimum (1, 1) of a bowl lies beyond a wall at a = 0.5 where the "rollout" fails
+    # (+inf): the line search must back off from every trial past it, never accept one, and
+    # stop with a reason instead of raising.
+    res = tuning.tune(Rosenbrock(wall=0.5, bowl=True), SPACE2, solver="bfgs", max_steps=40, progress=False)
+    accepted = [e for e in res.history if e["accepted"]]
+    assert all(e["params"]["a"] <= 0.5 for e in accepted)
+    assert any(not e["accepted"] for e in res.history)
+    assert res.loss < res.history[0]["loss"]
+    assert math.isfinite(res.loss)
+    assert isinstance(res.stop_reason, str) and res.stop_reason
+
+
+def test_a_non_finite_start_is_a_clear_error():
+    with pytest.raises(ValueError, match="non-finite loss"):
+        tuning.tune(Rosenbrock(wall=-2.0), SPACE2, progress=False)
+
+
+def test_history_is_saved_and_a_run_resumes_where_it_stopped(tmp_path):
+    path = tmp_path / "history.json"
+    lines = []
+    first = tuning.tune(Rosenbrock(), SPACE2, max_steps=3, progress=lines.append, history_path=path)
+    saved = tuning.load_history(path)
+    assert [e["iteration"] for e in saved] == [0, 1, 2, 3] and len(lines) == 4
+    assert saved[-1]["stage_done"]
+    assert "loss" in tuning.format_progress(saved[1], ("a",))
+    stages = [tuning.Stage(10, 3), tuning.Stage(10, 3)]
+    again = tuning.tune(Rosenbrock(), SPACE2, stages=stages, resume=path, progress=False)
+    # It goes on at stage 1 from the saved parameters: its start is where the first run ended.
+    new = again.history[len(saved):]
+    assert new[0]["stage"] == 1 and new[0]["iteration"] == 4
+    np.testing.assert_allclose(new[0]["z"], saved[-1]["z"])
+    assert again.loss <= first.loss
+    path.write_text("[1, 2]")
+    with pytest.raises(ValueError, match="not a tuning history"):
+        tuning.load_history(path)
+
+
+# --- a real rollout (the planar arm: small, quick to compile) -----------------------------
+
+ARM_CONFIG = {
+    "problem": {"name": "arm", "dt": 2e-3, "seconds": 0.2},
+    "start": {"reach_duration": 1.0},
+    "params": {"reach_duration": {"lower": 0.1, "upper": 3.0}, "tracking": {"lower": 0.005, "upper": 0.5}},
+    "objective": {"x": {"metric": "tip_x", "target": 0.3, "scale": 0.1},
+                  "z": {"metric": "tip_z", "target": -0.3, "scale": 0.1}},
+    "solver": {"name": "bfgs", "max_steps": 3},
+}
+
+
+def test_bfgs_on_a_rollout_lowers_the_loss():
+    cfg = config_from_dict(ARM_CONFIG)
+    res = tuning.tune(cfg.objective, cfg.space, cfg.params0, max_steps=3, progress=False)
+    losses = [e["loss"] for e in res.history]
+    assert losses[0] > 1.0  # far from the targets at the start
+    assert res.loss < 0.8 * losses[0]
+    assert min(losses[1:]) == res.loss
+    # The best parameters stay inside their bounds and reproduce the recorded loss.
+    p = res.params
+    assert 0.1 < float(p.reach_duration) < 3.0 and 0.005 < float(p.tracking) < 0.5
+    assert float(cfg.objective.loss(p)[0]) == pytest.approx(res.loss, rel=1e-9)
+
+
+def test_cli_tune_writes_params_history_plot_and_summary(tmp_path, capsys):
+    cfg = tmp_path / "arm.toml"
+    cfg.write_text(textwrap.dedent("""
+        [problem]
+        name = "arm"
+        dt = 0.002
+        seconds = 0.2
+        [start]
+        reach_duration = 1.0
+        [params]
+        reach_duration = { lower = 0.1, upper = 3.0 }
+        tracking = { lower = 0.005, upper = 0.5 }
+        [objective]
+        x = { metric = "tip_x", target = 0.3, scale = 0.1 }
+        z = { metric = "tip_z", target = -0.3, scale = 0.1 }
+        [solver]
+        name = "bfgs"
+        max_steps = 2
+    """))
+    out = tmp_path / "out"
+    assert main(["tune", str(cfg), "--out", str(out), "--quiet"]) == 0
+    for name in ("params.json", "history.json", "loss.png", "summary.json"):
+        assert (out / name).stat().st_size > 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["after"]["loss"] < summary["before"]["loss"]
+    params = json.loads((out / "params.json").read_text())
+    assert params["reach_duration"] == pytest.approx(summary["after"]["params"]["reach_duration"])
+    assert "before" in capsys.readouterr().out
+    # Outputs are kept unless --force; a bad config names the file and the entry.
+    assert main(["tune", str(cfg), "--out", str(out), "--quiet"]) == 2
+    bad = tmp_path / "bad.toml"
+    bad.write_text(cfg.read_text().replace('metric = "tip_x"', 'metric = "tip_y"'))
+    assert main(["tune", str(bad), "--out", str(tmp_path / "o2")]) == 2
+    assert "unknown metric 'tip_y'" in capsys.readouterr().err
+
+
+def test_config_errors_name_the_entry():
+    bad = dict(ARM_CONFIG, params={"reach_duraton": {"lower": 0.1, "upper": 3.0}})
+    with pytest.raises(ValueError, match="did you mean 'reach_duration'"):
+        config_from_dict(bad)
+    with pytest.raises(ValueError, match=r"\[solver\] name must be one of"):
+        config_from_dict(dict(ARM_CONFIG, solver={"name": "adam"}))
+
+
+# --- vmap and sharding ----------------------------------------------------------------------
+
+SHARD_SCRIPT = """
+import jax, jax.numpy as jnp, numpy as np
+jax.config.update("jax_enable_x64", True)
+import tuning
+from tuning._config import config_from_dict
+from tests.test_tuning import ARM_CONFIG
+assert len(jax.devices()) == 2, jax.devices()
+cfg = config_from_dict(dict(ARM_CONFIG, problem=dict(ARM_CONFIG["problem"], seconds=0.05)))
+z = tuning.sample_unconstrained(cfg.space, 4, jax.random.PRNGKey(0))
+loss, metrics = tuning.evaluate_batch(cfg.objective, cfg.space, z)
+assert len(loss.sharding.device_set) == 2, loss.sharding
+single = [float(cfg.objective.loss(cfg.space.params(z[i]))[0]) for i in range(4)]
+np.testing.assert_allclose(np.asarray(loss), single, rtol=1e-10)
+assert np.ptp(single) > 0
+print("OK", np.asarray(loss))
+"""
+
+
+def test_vmap_batch_is_sharded_over_two_cpu_devices_and_matches_single_rollouts():
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    proc = subprocess.run([sys.executable, "-c", SHARD_SCRIPT], env=env, cwd=root, capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "OK" in proc.stdout
+
+
+# --- Floquet multipliers of a known limit cycle -------------------------------------------
+
+A = 0.1  # r' = A r (1 - r^2), theta' = 1: the unit circle attracts with multiplier exp(-4 pi A)
+DT = 0.01
+
+
+def _field(x):
+    r2 = x[0] ** 2 + x[1] ** 2
+    return jnp.array([A * x[0] * (1 - r2) - x[1], A * x[1] * (1 - r2) + x[0]])
+
+
+def _rk4(x, args):
+    k1 = _field(x)
+    k2 = _field(x + DT / 2 * k1)
+    k3 = _field(x + DT / 2 * k2)
+    k4 = _field(x + DT * k3)
+    return x + DT / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def test_floquet_multipliers_of_a_limit_cycle_match_the_analytic_value():
+    # Section y = 0 crossed upwards (x > 0): the return map's radial multiplier is
+    # exp(-2 A T) with T = 2 pi (the linearised r' = -2 A (r - 1) over one period).
+    P = S.section_map(_rk4, lambda x: x[1], n_max=800, min_steps=10)
+    x_star, result, residual = tuning.find_fixed_point(P, jnp.array([1.3, 0.0]))
+    assert result == tuning._stability.optx.RESULTS.successful
+    assert float(residual) < 1e-10
+    # The fixed point is the unit circle's crossing, up to the section's linear interpolation
+    # between RK4 steps (O(dt^2)).
+    assert abs(float(x_star[0]) - 1.0) < 1e-4 and abs(float(x_star[1])) < 1e-12
+    mu, J = tuning.floquet_multipliers(P, x_star)
+    exact = math.exp(-4 * math.pi * A)
+    assert abs(mu[0] - exact) < 1e-4 * exact  # measured: 2e-5 relative
+    assert abs(mu[1]) < 1e-12  # the return lands on the section: one multiplier is 0
+    # Reverse mode agrees with forward mode; central differences (h = 1e-5) with both.
+    Jb = np.asarray(tuning.jacobian(P, x_star, mode="bwd"))
+    np.testing.assert_allclose(Jb, J, rtol=1e-10, atol=1e-14)
+    Jfd = np.asarray(tuning.fd_jacobian(P, x_star, h=1e-5))
+    np.testing.assert_allclose(Jfd, J, atol=1e-7)
+    # From off the cycle the periodicity residual is large, and shrinks by mu per stride.
+    x0 = jnp.array([1.1, 0.0])
+    x1 = P(x0)[0]
+    assert float(tuning.periodicity_residual(P, x0)) > 0.01
+    assert float((x1[0] - x_star[0]) / (x0[0] - x_star[0])) == pytest.approx(exact, rel=0.05)

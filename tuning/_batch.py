@@ -1,0 +1,75 @@
+"""Batches of candidate parameter sets: one `jax.vmap`-ed rollout evaluates them all, and
+with several devices the batch is split across them with `jax.sharding` (JAX's own
+multi-device runtime: on CPU, try `XLA_FLAGS=--xla_force_host_platform_device_count=N`).
+`multi_start` picks the best candidates of a batch and tunes from them."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from ._objective import Objective
+from ._space import ParamSpace
+
+
+def batch_sharding(n: int, devices=None):
+    """A `NamedSharding` splitting a leading batch axis of size `n` over `devices` (default
+    all), or None with one device. `n` must divide evenly (pad the batch otherwise)."""
+    devices = jax.devices() if devices is None else list(devices)
+    if len(devices) < 2:
+        return None
+    if n % len(devices):
+        raise ValueError(f"a batch of {n} does not split evenly over {len(devices)} devices; "
+                         f"use a multiple of {len(devices)}")
+    mesh = Mesh(np.array(devices), ("batch",))
+    return NamedSharding(mesh, PartitionSpec("batch"))
+
+
+def evaluate_batch(objective: Objective, space: ParamSpace, z_batch, *, devices=None, shard: bool = True):
+    """Losses and metrics of a batch of unconstrained vectors `z_batch` (B, n), in one
+    vmapped rollout; sharded over the devices when there are several (and `shard`).
+
+    **Returns:** `(losses (B,), {metric: (B,)})` as JAX arrays (sharded like the batch)."""
+    z_batch = jnp.asarray(z_batch, float)
+    if z_batch.ndim != 2 or z_batch.shape[1] != space.size:
+        raise ValueError(f"z_batch must have shape (B, {space.size}), got {z_batch.shape}")
+    sharding = batch_sharding(z_batch.shape[0], devices) if shard else None
+    if sharding is not None:
+        z_batch = jax.device_put(z_batch, sharding)
+    loss, aux = _batched(objective, space, z_batch)
+    return loss, aux["metrics"]
+
+
+@eqx.filter_jit
+def _batched(objective, space, z_batch):
+    return jax.vmap(lambda z: objective.loss(space.params(z)))(z_batch)
+
+
+def sample_unconstrained(space: ParamSpace, n: int, key, spread: float = 1.5):
+    """`n` random unconstrained vectors: normal with standard deviation `spread` around 0
+    (the middles of two-sided bounds) for bounded parameters, around the base value's
+    `z` for others."""
+    centre = space.unconstrained(space.base)
+    two_sided = jnp.asarray(np.isfinite(space.lower()) & np.isfinite(space.upper()))
+    centre = jnp.where(two_sided, 0.0, centre)
+    return centre + spread * jax.random.normal(key, (n, space.size))
+
+
+def multi_start(objective: Objective, space: ParamSpace, z_batch, *, keep: int = 1, devices=None, **tune_kwargs):
+    """Evaluate a batch of starts (`evaluate_batch`), then `tune` from the `keep` best.
+
+    **Returns:** `(results, losses)`: the `TuneResult`s, best first, and the batch's losses."""
+    from ._tune import tune
+
+    losses, _ = evaluate_batch(objective, space, z_batch, devices=devices)
+    losses = np.asarray(losses)
+    order = np.argsort(np.where(np.isfinite(losses), losses, np.inf))[:keep]
+    results = [tune(objective, space, space.params(jnp.asarray(z_batch)[i]), **tune_kwargs) for i in order]
+    results.sort(key=lambda r: r.loss if np.isfinite(r.loss) else np.inf)
+    return results, losses
+
+
+__all__ = ["batch_sharding", "evaluate_batch", "multi_start", "sample_unconstrained"]

@@ -1,0 +1,252 @@
+"""Limit-cycle stability: a Poincare (stride) map, its fixed point and Floquet multipliers.
+
+A gait is periodic when the state at successive touch-downs of the same foot repeats:
+`x_{k+1} = P(x_k)`, with `P` the stride map (a Poincare section at the touch-down). The
+periodicity residual is `|P(x) - x|`; the periodic gait is the root of `P(x) - x`
+(`optimistix.root_find`); its Floquet multipliers are the eigenvalues of `dP/dx` at that
+fixed point, taken by autodiff through one stride (impacts included: the simulator's
+touch-down times are differentiable) and cross-checked by central differences. The gait is
+stable when every multiplier lies inside the unit circle.
+
+`section_map` builds `P` for any one-step function and section guard (used on small
+systems with known multipliers); `BipedStrideMap` builds it for a walking program.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+
+from newtonjax._kinematics import BodyState, joint_rows, kinematics
+
+
+def section_map(step, guard, n_max: int, min_steps: int = 1):
+    """The Poincare map of a discrete flow.
+
+    **Arguments:**
+    - `step(x, args) -> x`: one step of the flow on a flat state vector.
+    - `guard(x) -> scalar`: the section is where it crosses 0 upwards (- to +).
+    - `n_max`: steps searched (a fixed count: jittable, reverse-mode friendly).
+    - `min_steps`: crossings in the first `min_steps` steps are ignored (the start lies on
+        the section).
+
+    **Returns:** `P(x, args) -> (x_next, aux)`, `x_next` the state where the flow from `x`
+    next crosses the section (linear interpolation between the two steps around the
+    crossing, differentiable through the crossing time) and `aux = {"found", "steps"}`
+    (`steps`: the crossing's fractional step count; n_max when none was found, and then
+    `x_next` is the last state).
+    """
+    def P(x, args=None):
+        def body(carry, i):
+            xp, gp, found, hit, when = carry
+            xn = step(xp, args)
+            gn = guard(xn)
+            cross = (~found) & (i + 1 >= min_steps) & (gp < 0) & (gn >= 0)
+            s = gp / jnp.where(cross, gp - gn, 1.0)
+            hit = jnp.where(cross, xp + s * (xn - xp), hit)
+            when = jnp.where(cross, i + s, when)
+            return (xn, gn, found | cross, hit, when), None
+
+        x = jnp.asarray(x)
+        init = (x, guard(x), jnp.asarray(False), x, jnp.asarray(float(n_max)))
+        (xl, _, found, hit, when), _ = jax.lax.scan(body, init, jnp.arange(n_max))
+        return jnp.where(found, hit, xl), {"found": found, "steps": when}
+    return P
+
+
+def periodicity_residual(P, x, args=None):
+    """`|P(x) - x|` (2-norm)."""
+    return jnp.linalg.norm(P(x, args)[0] - x)
+
+
+def jacobian(P, x, args=None, mode: str = "fwd"):
+    """`dP/dx` at `x` by autodiff: "fwd" (`jax.jacfwd`) or "bwd" (`jax.jacrev`)."""
+    f = (lambda y: P(y, args)[0])
+    if mode == "fwd":
+        return jax.jacfwd(f)(jnp.asarray(x))
+    if mode == "bwd":
+        return jax.jacrev(f)(jnp.asarray(x))
+    raise ValueError(f"mode must be 'fwd' or 'bwd', not {mode!r}")
+
+
+def fd_jacobian(P, x, args=None, h: float = 1e-6, basis=None):
+    """`dP/dx` by central differences of step `h` (one column per `basis` column, default
+    the identity: `(P(x + h e) - P(x - h e)) / 2h`)."""
+    x = jnp.asarray(x)
+    E = jnp.eye(x.size) if basis is None else jnp.asarray(basis)
+    f = jax.jit(jax.vmap(lambda e: (P(x + h * e, args)[0] - P(x - h * e, args)[0]) / (2 * h), in_axes=1,
+                         out_axes=1))
+    return f(E)
+
+
+def multipliers(J):
+    """Eigenvalues of a map's Jacobian, largest magnitude first (complex)."""
+    ev = np.linalg.eigvals(np.asarray(J))
+    return ev[np.argsort(-np.abs(ev))]
+
+
+def floquet_multipliers(P, x, args=None, mode: str = "fwd", basis=None):
+    """The Floquet multipliers at a fixed point `x` of `P`: eigenvalues of `dP/dx` (or of
+    `basis.T @ dP/dx @ basis` for an orthonormal `basis` of the invariant directions,
+    e.g. the constraint manifold's tangent space). Returns `(multipliers, J)`."""
+    J = jacobian(P, x, args, mode)
+    if basis is not None:
+        B = jnp.asarray(basis)
+        J = B.T @ J @ B
+    return multipliers(J), np.asarray(J)
+
+
+def find_fixed_point(P, x0, args=None, *, rtol: float = 1e-8, atol: float = 1e-8, max_steps: int = 20):
+    """The fixed point of `P` by `optimistix.root_find` (Newton) on `P(x) - x`.
+
+    **Returns:** `(x, result, residual)`: `result` an `optimistix.RESULTS` (check it;
+    `throw=False`), `residual` the periodicity residual at `x`."""
+    sol = optx.root_find(lambda y, a: P(y, a)[0] - y, optx.Newton(rtol=rtol, atol=atol), jnp.asarray(x0), args,
+                         max_steps=max_steps, throw=False)
+    return sol.value, sol.result, periodicity_residual(P, sol.value, args)
+
+
+# --- the biped ------------------------------------------------------------------------------
+
+def _foot_slots(model, side: str) -> np.ndarray:
+    on = np.asarray(model.contact_bodies[0])
+    return np.array([b < model.n_bodies and model.body_names[b].startswith(side) for b in on], bool)
+
+
+def body_vector(bodies: BodyState, ref_x) -> jax.Array:
+    """A body state as a flat section vector: positions with `ref_x` taken off x, then
+    quaternions, velocities, angular velocities (13 per body)."""
+    pos = bodies.pos.at[:, 0].add(-ref_x)
+    return jnp.concatenate([pos.ravel(), bodies.quat.ravel(), bodies.vel.ravel(), bodies.omega.ravel()])
+
+
+def vector_bodies(x, n_bodies: int, ref_x) -> BodyState:
+    """The inverse of `body_vector`."""
+    n = n_bodies
+    pos = x[: 3 * n].reshape(n, 3).at[:, 0].add(ref_x)
+    quat = x[3 * n: 7 * n].reshape(n, 4)
+    vel = x[7 * n: 10 * n].reshape(n, 3)
+    omega = x[10 * n: 13 * n].reshape(n, 3)
+    return BodyState(pos, quat, vel, omega)
+
+
+def touchdown_sections(model, traj, side: str = "right", count: int = 2, from_end: bool = False):
+    """The section vectors (`body_vector`, x relative to the foot's body) at touch-downs of
+    one foot in a recorded trajectory: the first (or, `from_end`, last) `count` records where
+    a slot of that foot touched down after all of them were off. Returns `(x (count, n),
+    number found)`; missing ones repeat the last record. Indices carry no gradient, the
+    states do."""
+    slots = _foot_slots(model, side)
+    down = jnp.any(traj.contact_mode[:, slots] != 0, axis=1)
+    strike = jnp.concatenate([jnp.zeros(1, bool), down[1:] & ~down[:-1]])
+    T = strike.shape[0]
+    idx = jnp.arange(T)
+    order = jnp.where(strike, idx if not from_end else T - 1 - idx, T + idx)
+    picks = jnp.sort(order)[:count]
+    found = jnp.sum(strike)
+    picks = jnp.where(picks < T, picks if not from_end else T - 1 - picks, T - 1)
+    if from_end:
+        picks = picks[::-1]
+    foot = model.body_index(f"{side}_foot")
+
+    def vec(i):
+        b = BodyState(traj.pos[i], traj.quat[i], traj.vel[i], traj.omega[i])
+        return body_vector(b, traj.pos[i, foot, 0])
+    return jax.vmap(vec)(picks), found
+
+
+class BipedStrideMap:
+    """The stride map of a walking program: from the body state right after a touch-down
+    of `side`'s foot to the body state right after its next one.
+
+    The section vector is `body_vector` (x measured from that foot). The controller's
+    discrete state (machine states, roles, contact modes, entry times) is taken from a
+    `template` state at such a touch-down, found by running the walk (`find_template`);
+    the continuous state replaces its bodies. The touch-down is isolated inside the step
+    by the simulator; the recorded state is at the step's end, so positions are carried
+    back to the touch-down time with the velocities (first order; the velocities' change
+    over that part of a step is left, O(dt)).
+    """
+
+    def __init__(self, program, params, dt: float, *, side: str = "right", n_max: int = 4000,
+                 min_steps: int = 200, pushes=()):
+        self.program, self.params, self.dt = program, params, float(dt)
+        self.model = program.model
+        self.side, self.n_max, self.min_steps, self.pushes = side, int(n_max), int(min_steps), tuple(pushes)
+        self.slots = _foot_slots(self.model, side)
+        self.foot = self.model.body_index(f"{side}_foot")
+
+    def _scan_to_touchdown(self, state, params, n_max, min_steps):
+        slots = jnp.asarray(self.slots)
+
+        def body(carry, i):
+            st, found, hit_state, t_td = carry
+            new, info = self.program.step(st, self.dt, params, self.pushes)
+            td = jnp.any(info.touchdown & slots) & (i + 1 >= min_steps) & ~found
+            tt = jnp.min(jnp.where(info.touchdown & slots, info.touchdown_time, jnp.inf))
+            hit_state = jax.tree.map(lambda a, b: jnp.where(td, b, a), hit_state, new)
+            t_td = jnp.where(td, tt, t_td)
+            return (new, found | td, hit_state, t_td), None
+
+        init = (state, jnp.asarray(False), state, state.t)
+        (last, found, hit, t_td), _ = jax.lax.scan(body, init, jnp.arange(n_max))
+        return hit, found, t_td
+
+    def find_template(self, n_strides: int = 1):
+        """Run the walk from its initial state to the `n_strides`-th touch-down of the foot;
+        returns `(template state, found)`."""
+        st = self.program.init_state(self.params)
+        found = True
+        for k in range(n_strides):
+            st, f, _ = eqx.filter_jit(self._scan_to_touchdown)(st, self.params, self.n_max,
+                                                               1 if k == 0 else self.min_steps)
+            found = found and bool(f)
+        self.template = st
+        return st, found
+
+    def section(self, state, t_touch=None):
+        """The section vector of a state at the end of a touch-down step."""
+        b = state.bodies
+        if t_touch is not None:
+            b = dataclasses.replace(b, pos=b.pos - b.vel * (state.t - t_touch))
+        return body_vector(b, b.pos[self.foot, 0])
+
+    def __call__(self, x, params=None):
+        """`P(x, params) -> (x_next, aux)` (`aux`: found, stride time)."""
+        params = self.params if params is None else params
+        tmpl = self.template
+        bodies = vector_bodies(x, self.model.n_bodies, tmpl.bodies.pos[self.foot, 0])
+        st = dataclasses.replace(tmpl, bodies=bodies)
+        hit, found, t_td = self._scan_to_touchdown(st, params, self.n_max, self.min_steps)
+        return self.section(hit, t_td), {"found": found, "stride_time": t_td - tmpl.t}
+
+    def tangent_basis(self, x) -> np.ndarray:
+        """An orthonormal basis (n, d) of the directions in which a section vector can move
+        while the joints stay together, the quaternions unit and the joint velocity
+        constraints hold: the null space of the constraints' Jacobian at `x`. The map's
+        multipliers along the other directions are the constraint stabilisation's, not the
+        gait's."""
+        model, n = self.model, self.model.n_bodies
+
+        def g(y):
+            b = vector_bodies(y, n, 0.0)
+            kin = kinematics(model, b)
+            A, _, err = joint_rows(model, kin)
+            v6 = jnp.concatenate([b.vel, b.omega], axis=1).ravel()  # (a, alpha) per body
+            return jnp.concatenate([err, jnp.sum(b.quat * b.quat, -1) - 1.0, A @ v6])
+
+        G = np.asarray(jax.jacfwd(g)(jnp.asarray(x)))
+        _, s, vt = np.linalg.svd(G)
+        rank = int(np.sum(s > 1e-8 * s[0]))
+        return vt[rank:].T
+
+
+__all__ = [
+    "BipedStrideMap", "body_vector", "fd_jacobian", "find_fixed_point", "floquet_multipliers", "jacobian",
+    "multipliers", "periodicity_residual", "section_map", "touchdown_sections", "vector_bodies",
+]

@@ -1,0 +1,367 @@
+"""`tune`: the gain-tuning loop. An optimistix solver (BFGS by default, Levenberg-Marquardt
+on the residual form, Nelder-Mead without gradients) or jaxopt's L-BFGS-B, stepped one
+iteration at a time so that each one is reported (loss, gradient norm, key metrics) and
+recorded in a history that can be saved and resumed; horizon continuation runs stages of
+growing rollouts, each starting where the last ended.
+
+Failures do not crash the loop: a trial point whose rollout blows up has loss +inf, which
+the line searches reject (the step shrinks); a non-finite gradient at an accepted point, a
+solver error, or `max_rejections` rejected steps in a row stop the loop with the reason in
+`TuneResult.stop_reason`, keeping the best parameters found.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import pathlib
+import sys
+import time
+from collections.abc import Callable, Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+
+from ._objective import Objective
+from ._space import ParamSpace, all_fields
+
+SOLVERS = ("bfgs", "lm", "nelder_mead", "lbfgsb")
+
+
+class Stage(eqx.Module):
+    """One stage of horizon continuation: `n_steps` of the scenario's dt, at most
+    `max_steps` iterations; the next stage starts early once the loss is below
+    `advance_below` (None: only when the solver has converged or used its iterations)."""
+
+    n_steps: int = eqx.field(static=True)
+    max_steps: int = eqx.field(static=True)
+    advance_below: float | None = eqx.field(static=True, default=None)
+
+
+class TuneResult(eqx.Module):
+    """What `tune` found: the best `params` (the full parameter module), their
+    unconstrained `z`, `loss` (on the last stage's horizon), the `history` (one dict per
+    iteration), `stop_reason`, `evaluations` (rollouts: loss or loss+gradient evaluations),
+    `iterations` and `wall_time` (s)."""
+
+    params: object
+    z: jax.Array
+    loss: float = eqx.field(static=True)
+    history: list = eqx.field(static=True)
+    stop_reason: str = eqx.field(static=True)
+    evaluations: int = eqx.field(static=True)
+    iterations: int = eqx.field(static=True)
+    wall_time: float = eqx.field(static=True)
+
+
+def _solver(name: str, rtol: float, atol: float):
+    if name == "bfgs":
+        return optx.BFGS(rtol=rtol, atol=atol)
+    if name == "lm":
+        return optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+    if name == "nelder_mead":
+        return optx.NelderMead(rtol=rtol, atol=atol)
+    raise ValueError(f"solver must be one of {SOLVERS}, not {name!r}")
+
+
+def _floats(tree) -> dict:
+    return {k: (float(v) if np.ndim(v) == 0 else [float(x) for x in np.ravel(v)]) for k, v in tree.items()}
+
+
+def _json_num(x):
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def format_progress(entry: dict, key_metrics: Sequence[str] = ()) -> str:
+    """One progress line for a history entry."""
+    g = entry.get("grad_norm")
+    mets = entry.get("metrics", {})
+    keys = key_metrics or list(mets)[:4]
+    shown = "  ".join(f"{k} {mets[k]:.4g}" for k in keys if k in mets and isinstance(mets[k], float))
+    loss = entry["loss"]
+    return (f"iter {entry['iteration']:3d}  stage {entry['stage']} ({entry['horizon']:.2f} s)  "
+            f"loss {loss if loss is not None else float('nan'):.6e}  "
+            f"|grad| {g if g is not None else float('nan'):.3e}  {shown}"
+            + ("" if entry.get("accepted", True) else "  (step rejected: shrinking)"))
+
+
+def load_history(path) -> list[dict]:
+    """A history saved by `tune` (a JSON list of iteration entries). Raises `ValueError`
+    naming the file when it is not one."""
+    path = pathlib.Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"{path}: no such history file") from None
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not valid JSON: {e.msg} at line {e.lineno}") from None
+    entries = data.get("iterations") if isinstance(data, dict) else data
+    if not isinstance(entries, list) or not all(isinstance(e, dict) and "z" in e for e in entries):
+        raise ValueError(f"{path}: not a tuning history (a list of iterations with 'z', or "
+                         "{'iterations': [...]})")
+    return entries
+
+
+def _grad_norm(g) -> float:
+    return float(jnp.sqrt(jnp.sum(jnp.square(g)))) if g is not None else float("nan")
+
+
+def tune(objective: Objective, space: ParamSpace, params0=None, *, solver: str = "bfgs",
+         stages: Sequence[Stage] | None = None, max_steps: int = 20, rtol: float = 1e-5, atol: float = 1e-6,
+         autodiff: str = "bwd", progress: bool | Callable[[dict], None] = True,
+         key_metrics: Sequence[str] = (), history_path=None, resume=None, max_rejections: int = 20) -> TuneResult:
+    """Tune the parameters `space` names to minimise `objective`.
+
+    **Arguments:**
+    - `objective`: an `Objective` (its scenario's horizon is used unless `stages` are given).
+    - `space`: the tuned parameters and their bounds (`ParamSpace`).
+    - `params0`: the start (a parameter module, or a `{name: value}` dict of the tuned
+        ones); default `space.base`.
+    - `solver`: "bfgs" (optimistix BFGS, default), "lm" (optimistix Levenberg-Marquardt on
+        `objective.residuals`), "nelder_mead" (optimistix, gradient-free), "lbfgsb"
+        (jaxopt L-BFGS-B on the bounded values, `tuning._jaxopt`).
+    - `stages`: horizon continuation (`Stage`s of growing `n_steps`); default one stage of
+        the scenario's horizon and `max_steps` iterations.
+    - `rtol`, `atol`: the solvers' termination tolerances.
+    - `autodiff`: "bwd" (reverse mode) or "fwd" (forward mode) for the gradient (BFGS,
+        L-BFGS-B; Levenberg-Marquardt's Jacobian is forward mode... as optimistix does it).
+    - `progress`: print a line per iteration on stderr (or a callable taking each history
+        entry); `key_metrics`: the metric names the line shows.
+    - `history_path`: save the history there (JSON) after every iteration.
+    - `resume`: a history (a path, or a list of entries) to continue: it starts from its
+        last entry's parameters, stage and iteration count (the solver's curvature
+        estimate starts afresh).
+    - `max_rejections`: rejected steps in a row after which the loop stops.
+
+    **Returns:** a `TuneResult`.
+    """
+    if solver not in SOLVERS:
+        raise ValueError(f"solver must be one of {SOLVERS}, not {solver!r}")
+    if autodiff not in ("bwd", "fwd"):
+        raise ValueError(f"autodiff must be 'bwd' or 'fwd', not {autodiff!r}")
+    if stages is None:
+        stages = (Stage(objective.scenario.n_steps, max_steps),)
+    stages = tuple(stages)
+    if not stages:
+        raise ValueError("stages: give at least one")
+    history: list[dict] = []
+    stage0, it0 = 0, 0
+    z = space.unconstrained(space.base if params0 is None else params0)
+    if resume is not None:
+        history = list(load_history(resume) if isinstance(resume, (str, pathlib.Path)) else resume)
+        if history:
+            last = history[-1]
+            z = jnp.asarray(last["z"], float)
+            if z.shape != (space.size,):
+                raise ValueError(f"resume: the history tunes {z.shape[0]} parameters, this space {space.size}")
+            stage0, it0 = int(last["stage"]), int(last["iteration"]) + 1
+            if last.get("stage_done"):
+                stage0 += 1
+    report = progress if callable(progress) else (
+        (lambda e: print(format_progress(e, key_metrics), file=sys.stderr, flush=True)) if progress else None)
+    t_start = time.perf_counter()
+    evaluations, iteration, stop_reason = 0, it0, "all stages done"
+    best = None
+    for s_index in range(stage0, len(stages)):
+        stage = stages[s_index]
+        obj = objective.with_steps(stage.n_steps)
+        out = _run_stage(obj, space, z, solver, stage, s_index, iteration, rtol, atol, autodiff, report,
+                         history, history_path, max_rejections, t_start)
+        z, iteration, evals, reason, best = out
+        evaluations += evals
+        if reason not in ("converged", "iterations used", "loss below advance_below"):
+            stop_reason = f"stage {s_index}: {reason}"
+            break
+    best_z = jnp.asarray(best["z"], float) if best is not None else z
+    params = space.params(best_z)
+    if history_path is not None:
+        _save_history(history_path, history)
+    return TuneResult(params, best_z, best["loss"] if best is not None else float("nan"), history, stop_reason,
+                      evaluations, iteration - it0, time.perf_counter() - t_start)
+
+
+def _save_history(path, history):
+    from newtonjax._output import save_json
+
+    save_json(path, {"iterations": history}, force=True)
+
+
+class _Fn(eqx.Module):
+    """The solver's function of `z`: the loss (or residuals) of the parameters `z` maps to.
+    A module, so that the compiled steps are reused from one `tune` call to the next."""
+
+    objective: Objective
+    space: ParamSpace
+    residuals: bool = eqx.field(static=True)
+
+    def __call__(self, z, args):
+        params = self.space.params(z)
+        return self.objective.residuals(params, args) if self.residuals else self.objective.loss(params, args)
+
+
+@eqx.filter_jit
+def _init(solver, fn, z, options, f_struct, aux_struct):
+    return solver.init(fn, z, None, options, f_struct, aux_struct, frozenset())
+
+
+@eqx.filter_jit
+def _step(solver, fn, z, state, options):
+    return solver.step(fn, z, None, options, state, frozenset())
+
+
+def _run_stage(obj, space, z, solver_name, stage, s_index, iteration, rtol, atol, autodiff, report, history,
+               history_path, max_rejections, t_start):
+    """One horizon stage. Returns `(z, next iteration, evaluations, reason, best entry)`."""
+    horizon = obj.scenario.seconds
+    evals = 0
+    best = None
+    counter = {"it": iteration}
+
+    def record(z_acc, loss, grad_norm, aux, accepted, done=False, start=False):
+        nonlocal best
+        entry = {
+            "iteration": counter["it"], "stage": s_index, "horizon": horizon, "loss": _json_num(loss),
+            "grad_norm": _json_num(grad_norm), "accepted": bool(accepted),
+            "metrics": _floats(aux["metrics"]) if aux is not None else {},
+            "params": space.as_dict(space.params(z_acc)), "z": [float(v) for v in np.asarray(z_acc)],
+            "evaluations": evals, "wall_time": time.perf_counter() - t_start, "stage_done": done,
+            "start": start,
+        }
+        counter["it"] += 1
+        history.append(entry)
+        if best is None or (entry["loss"] is not None and (best["loss"] is None or entry["loss"] <= best["loss"])):
+            best = entry
+        if report:
+            report(entry)
+        if history_path is not None:
+            _save_history(history_path, history)
+        return entry
+
+    if solver_name == "lbfgsb":
+        return _run_lbfgsb(obj, space, z, stage, autodiff, record, counter, rtol)
+
+    use_residuals = solver_name == "lm"
+    fn = _Fn(obj, space, use_residuals)
+    solver = _solver(solver_name, rtol, atol)
+    options = {"autodiff_mode": autodiff} if solver_name == "bfgs" else {}
+    f_struct, aux_struct = jax.eval_shape(lambda zz: fn(zz, None), z)
+    tags = frozenset()
+
+    def init(zz):
+        return _init(solver, fn, zz, options, f_struct, aux_struct)
+
+    def step(zz, st):
+        return _step(solver, fn, zz, st, options)
+
+    state = init(z)
+    n_rejected, reason = 0, "iterations used"
+    accepted_before = 0
+    for k in range(stage.max_steps + 1):  # the first step only evaluates the start
+        z_new, state, _ = step(z, state)
+        if solver_name == "nelder_mead":
+            n_eval = (space.size + 1) if k == 0 else 2 + (space.size + 1) * int(state.stats.n_shrink)
+            evals += n_eval
+            f_best, z_best, _ = state.best
+            loss, gnorm = float(f_best), float("nan")
+            accepted = True
+            aux = state.aux if k > 0 else None  # the metrics of the last vertex tried
+            z_rec = z_best
+        else:
+            evals += 1
+            n_acc = int(state.num_accepted_steps)
+            accepted = n_acc > accepted_before or k == 0
+            accepted_before = n_acc
+            if use_residuals:
+                res = state.f_info.residual
+                loss = float(jnp.sum(res * res))
+                g = state.f_info.jac.transpose().mv(res)
+            else:
+                loss = float(state.f_info.f)
+                g = state.f_info.grad
+            gnorm = _grad_norm(g)
+            aux = state.aux
+            z_rec = z_new
+        z = z_new
+        if k == 0 and not math.isfinite(loss):
+            raise ValueError(f"stage {s_index}: the starting parameters give a non-finite loss ({loss}); "
+                             f"start from parameters whose rollout does not blow up ({space.as_dict(space.params(z))})")
+        if k == 0:
+            # optimistix's first step evaluates the start; the iterations are the steps after it.
+            record(z_rec, loss, gnorm, aux, True, start=True)
+            continue
+        n_rejected = 0 if accepted else n_rejected + 1
+        terminate, result = solver.terminate(fn, z, None, options, state, tags)
+        done = bool(terminate) or k == stage.max_steps
+        entry = record(z_rec, loss, gnorm, aux, accepted, done=done)
+        if not math.isfinite(gnorm) and solver_name != "nelder_mead":
+            reason = "non-finite gradient at the accepted parameters (stopped; the best so far is kept)"
+            break
+        if result != optx.RESULTS.successful:
+            reason = f"solver error: {optx.RESULTS[result]}"
+            break
+        if n_rejected >= max_rejections:
+            reason = f"line search failed: {n_rejected} trial steps in a row did not lower the loss"
+            break
+        if bool(terminate):
+            reason = "converged"
+            break
+        if stage.advance_below is not None and entry["loss"] is not None and entry["loss"] < stage.advance_below:
+            reason = "loss below advance_below"
+            break
+    if history and history[-1]["stage"] == s_index:
+        history[-1]["stage_done"] = True
+    return (jnp.asarray(best["z"], float) if best is not None else z), counter["it"], evals, reason, best
+
+
+def _run_lbfgsb(obj, space, z, stage, autodiff, record, counter, tol):
+    from ._jaxopt import LBFGSBStepper
+
+    lower, upper = space.lower(), space.upper()
+
+    def fn(x, args):
+        return obj.loss(space.with_values(x), args)
+
+    stepper = LBFGSBStepper(fn, lower, upper, tol=tol, autodiff=autodiff)
+    x, state = stepper.init(space.values(z))
+    entries = []
+
+    def rec(x, state, accepted, done=False, start=False):
+        # the record stores z; bounded values inside the box map back exactly when interior.
+        xi = np.clip(np.asarray(x), np.nextafter(lower, np.inf), np.nextafter(upper, -np.inf))
+        zz = space.unconstrained(dict(zip(space.names, xi)))
+        e = record(zz, float(state.value), LBFGSBStepper.projected_grad_norm(x, state, lower, upper),
+                   state.aux, accepted, done, start)
+        entries.append(e)
+        return e
+
+    if not math.isfinite(float(state.value)) or float(state.value) >= 1e30:
+        raise ValueError("the starting parameters give a non-finite loss; start from parameters whose rollout "
+                         "does not blow up")
+    rec(x, state, True, start=True)
+    evals = 1
+    reason = "iterations used"
+    for k in range(stage.max_steps):
+        prev = float(state.value)
+        x, state = stepper.step(x, state)
+        evals += 1 + int(getattr(state, "num_linesearch_iter", 0))
+        e = rec(x, state, float(state.value) <= prev, done=k == stage.max_steps - 1)
+        if float(state.error) <= tol:
+            reason = "converged"
+            break
+        if stage.advance_below is not None and e["loss"] is not None and e["loss"] < stage.advance_below:
+            reason = "loss below advance_below"
+            break
+    best = min((e for e in entries if e["loss"] is not None), key=lambda e: e["loss"], default=None)
+    return (jnp.asarray(best["z"], float) if best else z), counter["it"], evals, reason, best
+
+
+def params_json(params) -> dict[str, float]:
+    """Every field of the parameter module, as the `--params` file of `newtonjax walk` reads it."""
+    return all_fields(params)
+
+
+__all__ = ["SOLVERS", "Stage", "TuneResult", "format_progress", "load_history", "params_json", "tune"]
