@@ -69,6 +69,7 @@ def energy_scale(model: Model, energy0) -> Float[Array, ""]:
     return jnp.abs(energy0) + mass * jnp.linalg.norm(model.gravity) + mass
 
 
+@eqx.filter_jit
 def rollout_status(model: Model, traj, *, energy_growth: float = ENERGY_GROWTH,
                    constraint_limit: float = CONSTRAINT_LIMIT,
                    residual_limit: float = RESIDUAL_LIMIT) -> RolloutStatus:
@@ -134,11 +135,21 @@ def _record_bodies(traj, k) -> BodyState:
                      jnp.asarray(traj.omega[k]))
 
 
+@eqx.filter_jit
+def _row_errors(model, bodies):
+    return joint_rows(model, kinematics(model, bodies))[2]
+
+
+@eqx.filter_jit
+def _rotations(model, bodies):
+    return kinematics(model, bodies).rot[:-1]
+
+
 def _joint_errors(model: Model, bodies: BodyState) -> np.ndarray:
     """Per joint, its largest position-level constraint error (m, or axis cosine)."""
     if not model.n_joints:
         return np.zeros(0)
-    err = np.abs(np.asarray(joint_rows(model, kinematics(model, bodies))[2]))
+    err = np.abs(np.asarray(_row_errors(model, bodies)))
     point, dot, line = _row_tables(model)
     owner = np.concatenate([np.repeat(point, 3), dot[:, 0], line[:, 0]]).astype(int)
     out = np.zeros(model.n_joints)
@@ -149,8 +160,7 @@ def _joint_errors(model: Model, bodies: BodyState) -> np.ndarray:
 def _kinetic_per_body(model: Model, traj, k) -> np.ndarray:
     m = np.asarray(model.mass)
     v, w = np.asarray(traj.vel[k]), np.asarray(traj.omega[k])
-    kin = kinematics(model, _record_bodies(traj, k))
-    r = np.asarray(kin.rot[:-1])
+    r = np.asarray(_rotations(model, _record_bodies(traj, k)))
     inertia = np.einsum("bij,bjk,blk->bil", r, np.asarray(model.inertia), r)
     return 0.5 * m * np.sum(v * v, -1) + 0.5 * np.einsum("bi,bij,bj->b", w, inertia, w)
 
@@ -282,11 +292,7 @@ def equation_residuals(model: Model, equations: Equations, state: State, *, para
     (a contact's slot and body), `residual` the largest |A x - b| of its active rows,
     `relative` that over (1 + |A||x| + |b|).
     """
-    from ._step import accelerations
-
-    sol, system = accelerations(model, equations, state, params, dt)
-    A, b = np.asarray(system.A), np.asarray(system.b)
-    x, active = np.asarray(sol.x), np.asarray(system.active)
+    A, b, x, active = (np.asarray(a) for a in _instant_rows(model, equations, state, params, dt))
     r = np.abs(A @ x - b) * active
     scale = 1.0 + np.abs(A) @ np.abs(x) + np.abs(b)
     groups = _row_groups(model, equations)
@@ -300,6 +306,14 @@ def equation_residuals(model: Model, equations: Equations, state: State, *, para
             out[name] = (max(old[0], res), max(old[1], rel))
         i += n
     return sorted(((kind, name, v[0], v[1]) for (kind, name), v in out.items()), key=lambda row: -row[2])
+
+
+@eqx.filter_jit
+def _instant_rows(model, equations, state, params, dt):
+    from ._step import accelerations
+
+    sol, system = accelerations(model, equations, state, params, dt)
+    return system.A, system.b, sol.x, system.active
 
 
 def conflicting(residuals, limit: float = RESIDUAL_LIMIT):
@@ -371,8 +385,6 @@ def simulate_checked(model: Model, state: State, seconds: float, dt: float, *, e
     (or the whole run), the trajectory up to and including the faulty record, `stats`
     (`compile_time`, `run_time`, `n_steps` run) and the `Fault` (None when healthy).
     """
-    from ._step import rollout
-
     n = int(round(seconds / dt))
     if n < 1:
         raise ValueError(f"seconds={seconds} is less than one step of dt={dt}")
@@ -386,8 +398,7 @@ def simulate_checked(model: Model, state: State, seconds: float, dt: float, *, e
     e0 = None
     fault = None
     t0 = _time.perf_counter()
-    # Compiled ahead of time, so compile and run time are told apart; one size serves every chunk.
-    fn = jax.jit(lambda m, s, h: rollout(m, s, c, h, **kw)).lower(model, st, dt_arr).compile()
+    fn = _compiled_chunk(model, st, c, dt_arr, kw)
     compile_time = _time.perf_counter() - t0
     while done < n:
         t0 = _time.perf_counter()
@@ -416,6 +427,35 @@ def simulate_checked(model: Model, state: State, seconds: float, dt: float, *, e
         if progress is not None:
             progress(done * dt, n * dt)
     return st, _concat(parts), {"compile_time": compile_time, "run_time": run_time, "n_steps": n}, None
+
+
+_COMPILED: dict = {}
+MAX_COMPILED = 4
+
+
+def _compiled_chunk(model, state, n, dt, kw):
+    """`rollout` of n steps compiled ahead of time (so compile and run time are told apart),
+    kept for the next run of the same model, state layout, table and options."""
+    from ._step import rollout
+
+    def signature(tree):
+        leaves, treedef = jax.tree.flatten(tree)
+        return treedef, tuple((jnp.shape(a), str(jnp.result_type(a)), getattr(a, "weak_type", False))
+                              if isinstance(a, (jax.Array, np.ndarray)) else a for a in leaves)
+
+    # Arrays are arguments of the compiled rollout, so any model of the same structure (the
+    # same file loaded again) reuses it.
+    key = (signature((model, state, kw["equations"], kw["params"])), id(kw["control"]), kw["integrator"], n)
+    if key not in _COMPILED:
+        while len(_COMPILED) >= MAX_COMPILED:
+            _COMPILED.pop(next(iter(_COMPILED)))
+        fn = rollout.lower(model, state, n, dt, **kw).compile()
+        # The entry keeps the control alive, so its id is not reused while it is cached.
+        _COMPILED[key] = (kw["control"], lambda m, s, h, e, p, _f=fn: _f(m, s, n, h, equations=e, params=p,
+                                                                         integrator=kw["integrator"],
+                                                                         control=kw["control"]))
+    fn = _COMPILED[key][-1]
+    return lambda m, s, h: fn(m, s, h, kw["equations"], kw["params"])
 
 
 def _concat(parts):

@@ -15,7 +15,7 @@ import tomllib
 
 import numpy as np
 
-from ._dump import dump_model_spec, dumps_model_spec
+from ._dump import dumps_model_spec
 from ._mass import load_mesh, mesh_mass_properties, shape_mass_properties
 from ._spec import (JOINT_DOF, JOINT_N_AXES, SHAPE_KINDS, TERRAIN_KINDS, BodySpec, JointSpec,
                     ModelError, ModelSpec, ShapeSpec, SpringSpec, TerrainSpec)
@@ -213,6 +213,24 @@ def _read_shape(t: _Table, base_dir: pathlib.Path):
     shape = ShapeSpec(kind=kind, **fields)
     check_shape(shape, t.error)
     return shape, offset_given
+
+
+def dump_model_spec(spec: ModelSpec, path, *, force: bool = False) -> pathlib.Path:
+    """Write a model file (see `dumps_model_spec`), whole or not at all.
+
+    **Arguments:**
+
+    - `spec`: the `ModelSpec`.
+    - `path`: the `.toml` file to write (a temporary file beside it, then renamed).
+    - `force`: overwrite an existing file (otherwise `OutputExistsError`).
+
+    **Returns:** the path.
+    """
+    from ._output import atomic_path
+
+    with atomic_path(path, force) as tmp:
+        tmp.write_text(dumps_model_spec(spec), encoding="utf-8")
+    return pathlib.Path(path)
 
 
 def _check_mesh_file(file: str) -> None:
