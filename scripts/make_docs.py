@@ -71,7 +71,7 @@ def _annotated_constants(module) -> set[str]:
         source = inspect.getsource(module)
     except (OSError, TypeError):
         return set()
-    return set(re.findall(r"^([A-Z][A-Z0-9_]*)\s*(?::[^=]+)?=", source, re.M))
+    return set(re.findall(r"^([A-Z][A-Z0-9_]*)\s*(?::[^=]+)?=", source, re.MULTILINE))
 
 
 def own_docstring(obj) -> str | None:
@@ -200,8 +200,8 @@ def _entry(module, name: str) -> list[str]:
 def render() -> str:
     """The text of `docs/api.md`."""
     out = ["# API reference", "",
-           "Generated from the docstrings by `scripts/make_docs.py`; do not edit by hand "
-           "(`tests/test_docs.py` checks that it is up to date).", "",
+           ("Generated from the docstrings by `scripts/make_docs.py`; do not edit by hand "
+            "(`tests/test_docs.py` checks that it is up to date)."), "",
            "The model-file schema is in [model_format.md](model_format.md).", "", "## Contents", ""]
     sections = []
     for package in PACKAGES:

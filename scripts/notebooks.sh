@@ -34,6 +34,13 @@ export MPLBACKEND=Agg
 if [ -n "$KEEP" ]; then
   "$PY" notebooks/build.py --execute "$KEEP" "${ARGS[@]}"
 else
-  # One cell may compile a biped rollout for minutes on a busy 2-core machine.
-  "$PY" -m pytest --nbmake --nbmake-timeout=1800 -p no:cacheprovider -q "${ARGS[@]}"
+  # Two notebooks at a time (pytest-xdist): a notebook mostly waits on one core for XLA's
+  # compile. NB_WORKERS=1 runs them one after the other. One cell may compile a biped
+  # rollout for minutes on a busy machine, hence the long cell timeout.
+  WORKERS=${NB_WORKERS:-2}
+  PAR=()
+  if [ "$WORKERS" -gt 1 ] && "$PY" -c "import xdist" 2>/dev/null; then
+    PAR=(-n "$WORKERS" --dist loadfile)
+  fi
+  "$PY" -m pytest --nbmake --nbmake-timeout=1800 -p no:cacheprovider -q "${PAR[@]}" "${ARGS[@]}"
 fi

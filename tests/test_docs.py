@@ -82,7 +82,7 @@ def test_model_format_names_every_key_the_loader_accepts():
 
 def test_model_format_example_loads():
     text = (DOCS / "model_format.md").read_text()
-    example = re.search(r"## Example\s+```toml\n(.*?)```", text, re.S).group(1)
+    example = re.search(r"## Example\s+```toml\n(.*?)```", text, re.DOTALL).group(1)
     spec = nj.loads_model_spec(example, source="<docs example>")
     model = nj.build_model(spec)
     assert model.n_bodies == 2 and model.n_joints == 2 and model.n_contacts > 0

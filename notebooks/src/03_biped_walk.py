@@ -17,13 +17,10 @@ import os
 import pathlib
 import tempfile
 
-import matplotlib.pyplot as plt
-import numpy as np
 from IPython.display import Image, display
 
-import newtonjax as nj
 from controllers.biped_run import run_walk, setup, statistics_rows, statistics_table
-from controllers.walking import WalkParams, walking_program
+from controllers.walking import WalkParams
 from tuning.metrics import heel_strikes
 
 FULL = os.environ.get("NEWTONJAX_NB_FULL") == "1"
@@ -48,9 +45,10 @@ print(f"{model.name}: {model.n_bodies} bodies, {model.n_joints} joints ({model.n
 for m in program.machines:
     print(f"machine '{m.name}': {' -> '.join(m.states)}")
 print("equation slots:", ", ".join(s.name for s in program.equations.slots))
-print()
-for f in dataclasses.fields(WalkParams):
-    print(f"  {f.name:<15} {f.default!r:>8}")
+print("\nWalkParams:")
+cells = [f"{f.name:<15}{f.default:>8g}" for f in dataclasses.fields(WalkParams)]
+for i in range(0, len(cells), 4):
+    print("  " + "   ".join(cells[i:i + 4]))
 
 # %% [markdown]
 # ## Walk

@@ -32,8 +32,8 @@ from controllers.walking import ClimbParams, WalkParams
 from tuning.metrics import heel_strikes
 
 FULL = os.environ.get("NEWTONJAX_NB_FULL") == "1"
-STAIRS = (dict(start=1.5, steps=8, rise=0.15, run=0.30) if FULL   # as biped_stairs.toml
-          else dict(start=0.30, steps=3, rise=0.15, run=0.30))
+STAIRS = ({"start": 1.5, "steps": 8, "rise": 0.15, "run": 0.30} if FULL   # as biped_stairs.toml
+          else {"start": 0.30, "steps": 3, "rise": 0.15, "run": 0.30})
 SECONDS = 20.0 if FULL else 3.0
 OUT = pathlib.Path(tempfile.mkdtemp(prefix="newtonjax-nb06-"))
 print("full version" if FULL else "short version", STAIRS, f"{SECONDS:g} s")
