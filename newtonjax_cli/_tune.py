@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import json
 import pathlib
-import sys
 import time
 
 TUNE_FILES = ("params.json", "history.json", "loss.png", "summary.json")
@@ -12,7 +10,7 @@ TUNE_FILES = ("params.json", "history.json", "loss.png", "summary.json")
 
 def _table(rows):
     width = max(len(str(k)) for k, *_ in rows)
-    return "\n".join(f"  {str(k):<{width}}  " + "  ".join(f"{v}" for v in vs) for k, *vs in rows)
+    return "\n".join(f"  {k!s:<{width}}  " + "  ".join(f"{v}" for v in vs) for k, *vs in rows)
 
 
 def _fmt(v):
@@ -106,7 +104,7 @@ def cmd_stability(args) -> int:
 
     from controllers.biped_run import params_from_json, setup
     from newtonjax._output import check_writable, save_json
-    from tuning import BipedStrideMap, find_fixed_point, multipliers
+    from tuning import BipedStrideMap, find_fixed_point, multipliers, tangent_jacobian
     from tuning._plots import plot_multipliers
 
     out = pathlib.Path(args.out)
@@ -114,7 +112,7 @@ def cmd_stability(args) -> int:
     for p in (png, js):
         check_writable(p, args.force)
     params = params_from_json(args.params) if args.params else None
-    model, program = setup()
+    _, program = setup()
     if params is None:
         from controllers.walking import WalkParams
 
@@ -122,7 +120,9 @@ def cmd_stability(args) -> int:
     import jax
 
     params = jax.tree.map(lambda x: jnp.asarray(x, float), params)
-    smap = BipedStrideMap(program, params, args.dt, side=args.side, n_max=round(args.max_stride / args.dt))
+    # Forward mode only here: the stride's loop may stop at the touch-down (a while loop).
+    smap = BipedStrideMap(program, params, args.dt, side=args.side, n_max=round(args.max_stride / args.dt),
+                          loop="while")
     t0 = time.perf_counter()
     tmpl, found = smap.find_template(args.strides)
     if not found:
@@ -143,18 +143,17 @@ def cmd_stability(args) -> int:
         result = "converged" if res == optx.RESULTS.successful else f"not converged: {optx.RESULTS[res]}"
         residual = float(r)
     B = smap.tangent_basis(x_star)
-    f = jax.jit(lambda v: jax.jvp(lambda x: P(x)[0], (x_star,), (v,))[1])
-    cols = [np.asarray(f(jnp.asarray(B[:, k]))) for k in range(B.shape[1])]
-    J = B.T @ np.stack(cols, 1)
+    JB = np.asarray(jax.jit(lambda x: tangent_jacobian(lambda y, a: P(y), x, B))(x_star))  # dP/dx @ B
+    J = B.T @ JB
     mu = multipliers(J)
     fd_rows = []
     rng = np.random.default_rng(0)
     for k in range(args.fd_directions):
-        v = B @ rng.standard_normal(B.shape[1])
-        v /= np.linalg.norm(v)
-        h = args.fd_step
+        c = rng.standard_normal(B.shape[1])
+        c /= np.linalg.norm(c)
+        v, h = B @ c, args.fd_step
         fd = (np.asarray(P(x_star + h * v)[0]) - np.asarray(P(x_star - h * v)[0])) / (2 * h)
-        ad = np.asarray(f(jnp.asarray(v)))
+        ad = JB @ c
         fd_rows.append(float(np.linalg.norm(fd - ad) / max(np.linalg.norm(ad), 1e-300)))
     wall = time.perf_counter() - t0
     rho = float(np.max(np.abs(mu)))

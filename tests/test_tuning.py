@@ -15,7 +15,6 @@ import sys
 import textwrap
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -153,7 +152,9 @@ def test_bfgs_on_a_rollout_lowers_the_loss():
     # The best parameters stay inside their bounds and reproduce the recorded loss.
     p = res.params
     assert 0.1 < float(p.reach_duration) < 3.0 and 0.005 < float(p.tracking) < 0.5
-    assert float(cfg.objective.loss(p)[0]) == pytest.approx(res.loss, rel=1e-9)
+    from newtonjax_cli._tune import _evaluate  # compiled once, for the CLI test too
+
+    assert float(_evaluate(cfg.objective, p)[0]) == pytest.approx(res.loss, rel=1e-9)
 
 
 def test_cli_tune_writes_params_history_plot_and_summary(tmp_path, capsys):
@@ -224,7 +225,7 @@ def test_vmap_batch_is_sharded_over_two_cpu_devices_and_matches_single_rollouts(
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     proc = subprocess.run([sys.executable, "-c", SHARD_SCRIPT], env=env, cwd=root, capture_output=True, text=True,
-                          timeout=600)
+                          timeout=600, check=False)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "OK" in proc.stdout
 

@@ -16,32 +16,33 @@ result = tuning.tune(objective, space, solver="bfgs", max_steps=10, history_path
 """
 
 from . import metrics as metrics
-from ._batch import (
-    batch_sharding as batch_sharding,
-    evaluate_batch as evaluate_batch,
-    multi_start as multi_start,
-    sample_unconstrained as sample_unconstrained,
-)
-from ._objective import METRICS as METRICS, Objective as Objective, Term as Term, make_terms as make_terms
-from ._rollout import Rollout as Rollout, Scenario as Scenario
-from ._space import Bounded as Bounded, ParamSpace as ParamSpace, all_fields as all_fields
-from ._stability import (
-    BipedStrideMap as BipedStrideMap,
-    fd_jacobian as fd_jacobian,
-    find_fixed_point as find_fixed_point,
-    floquet_multipliers as floquet_multipliers,
-    jacobian as jacobian,
-    multipliers as multipliers,
-    periodicity_residual as periodicity_residual,
-    section_map as section_map,
-    touchdown_sections as touchdown_sections,
-)
-from ._tune import (
-    SOLVERS as SOLVERS,
-    Stage as Stage,
-    TuneResult as TuneResult,
-    format_progress as format_progress,
-    load_history as load_history,
-    params_json as params_json,
-    tune as tune,
-)
+from ._batch import batch_sharding as batch_sharding
+from ._batch import evaluate_batch as evaluate_batch
+from ._batch import multi_start as multi_start
+from ._batch import sample_unconstrained as sample_unconstrained
+from ._objective import METRICS as METRICS
+from ._objective import Objective as Objective
+from ._objective import Term as Term
+from ._objective import make_terms as make_terms
+from ._rollout import Rollout as Rollout
+from ._rollout import Scenario as Scenario
+from ._space import Bounded as Bounded
+from ._space import ParamSpace as ParamSpace
+from ._space import all_fields as all_fields
+from ._stability import BipedStrideMap as BipedStrideMap
+from ._stability import fd_jacobian as fd_jacobian
+from ._stability import find_fixed_point as find_fixed_point
+from ._stability import floquet_multipliers as floquet_multipliers
+from ._stability import jacobian as jacobian
+from ._stability import multipliers as multipliers
+from ._stability import periodicity_residual as periodicity_residual
+from ._stability import section_map as section_map
+from ._stability import tangent_jacobian as tangent_jacobian
+from ._stability import touchdown_sections as touchdown_sections
+from ._tune import SOLVERS as SOLVERS
+from ._tune import Stage as Stage
+from ._tune import TuneResult as TuneResult
+from ._tune import format_progress as format_progress
+from ._tune import load_history as load_history
+from ._tune import params_json as params_json
+from ._tune import tune as tune

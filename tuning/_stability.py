@@ -90,14 +90,29 @@ def multipliers(J):
     return ev[np.argsort(-np.abs(ev))]
 
 
+def tangent_jacobian(P, x, basis, args=None, mode: str = "fwd"):
+    """`dP/dx @ basis` (n, d): the map's derivative along the columns of `basis` only (d
+    tangents in forward mode instead of n)."""
+    B = jnp.asarray(basis)
+    x = jnp.asarray(x)
+    f = (lambda c: P(x + B @ c, args)[0])
+    c0 = jnp.zeros(B.shape[1])
+    if mode == "fwd":
+        return jax.jacfwd(f)(c0)
+    if mode == "bwd":
+        return jax.jacrev(f)(c0)
+    raise ValueError(f"mode must be 'fwd' or 'bwd', not {mode!r}")
+
+
 def floquet_multipliers(P, x, args=None, mode: str = "fwd", basis=None):
-    """The Floquet multipliers at a fixed point `x` of `P`: eigenvalues of `dP/dx` (or of
-    `basis.T @ dP/dx @ basis` for an orthonormal `basis` of the invariant directions,
-    e.g. the constraint manifold's tangent space). Returns `(multipliers, J)`."""
-    J = jacobian(P, x, args, mode)
-    if basis is not None:
-        B = jnp.asarray(basis)
-        J = B.T @ J @ B
+    """The Floquet multipliers at a fixed point `x` of `P`: eigenvalues of `dP/dx`, or, for
+    an orthonormal `basis` (n, d) of the invariant directions (e.g. the constraint
+    manifold's tangent space, `BipedStrideMap.tangent_basis`), of `basis.T @ dP/dx @ basis`
+    (d tangents only). Returns `(multipliers, J)`."""
+    if basis is None:
+        J = jacobian(P, x, args, mode)
+    else:
+        J = jnp.asarray(basis).T @ tangent_jacobian(P, x, basis, args, mode)
     return multipliers(J), np.asarray(J)
 
 
@@ -174,7 +189,11 @@ class BipedStrideMap:
     """
 
     def __init__(self, program, params, dt: float, *, side: str = "right", n_max: int = 4000,
-                 min_steps: int = 200, pushes=()):
+                 min_steps: int = 200, pushes=(), loop: str = "scan"):
+        if loop not in ("scan", "while"):
+            raise ValueError(f"loop must be 'scan' (any autodiff) or 'while' (stops at the touch-down; "
+                             f"forward mode only), not {loop!r}")
+        self.loop = loop
         self.program, self.params, self.dt = program, params, float(dt)
         self.model = program.model
         self.side, self.n_max, self.min_steps, self.pushes = side, int(n_max), int(min_steps), tuple(pushes)
@@ -194,7 +213,14 @@ class BipedStrideMap:
             return (new, found | td, hit_state, t_td), None
 
         init = (state, jnp.asarray(False), state, state.t)
-        (last, found, hit, t_td), _ = jax.lax.scan(body, init, jnp.arange(n_max))
+        if self.loop == "while":
+            def wbody(c):
+                i, carry = c
+                return i + 1, body(carry, i)[0]
+            _, (_, found, hit, t_td) = jax.lax.while_loop(
+                lambda c: (c[0] < n_max) & ~c[1][1], wbody, (jnp.asarray(0), init))
+            return hit, found, t_td
+        (_, found, hit, t_td), _ = jax.lax.scan(body, init, jnp.arange(n_max))
         return hit, found, t_td
 
     def find_template(self, n_strides: int = 1):
@@ -247,6 +273,16 @@ class BipedStrideMap:
 
 
 __all__ = [
-    "BipedStrideMap", "body_vector", "fd_jacobian", "find_fixed_point", "floquet_multipliers", "jacobian",
-    "multipliers", "periodicity_residual", "section_map", "touchdown_sections", "vector_bodies",
+    "BipedStrideMap",
+    "body_vector",
+    "fd_jacobian",
+    "find_fixed_point",
+    "floquet_multipliers",
+    "jacobian",
+    "multipliers",
+    "periodicity_residual",
+    "section_map",
+    "tangent_jacobian",
+    "touchdown_sections",
+    "vector_bodies",
 ]
