@@ -112,14 +112,33 @@ ax.set_ylim(-0.02, 3 * rise + 0.05)
 ax.legend(loc="upper left", fontsize=8)
 plt.show()
 
-# Clearance: while the foot is on its way over the edge, how far above the edge's height
-# its heel and toe pass when they are over the edge's x.
-over = slice(0, end)
+# Clearance over the swing: from the last record with the foot on the ground before the
+# strike, to the strike. At the record where a point's x crosses the edge, how far above
+# the edge it is; and the closest any of the foot's contact points came to the edge.
+slot_body = np.asarray(model.contact_bodies[0])
+side_slots = np.isin(slot_body, [model.body_index(f"{first_side}_foot"), model.body_index(f"{first_side}_toe")])
+down = (np.asarray(traj.contact_mode)[:, side_slots] != 0).any(1)  # mode 0: off
+i_strike = strikes[0][0] if strikes else len(t) - 1
+i_lift = int(np.flatnonzero(down[:i_strike])[-1]) + 1 if down[:i_strike].any() else 0
+print(f"swing of the {first_side} foot: lift-off t = {t[i_lift]:.3f} s, strike t = {t[i_strike]:.3f} s")
 for name, path in (("heel", heel), ("toe tip", toe)):
-    near = np.abs(path[over, 0] - start) < 0.02
-    if near.any():
-        print(f"{name} passes over the edge (|x - edge| < 2 cm) at {path[over][near, 2].min() - rise:+.3f} m "
-              "from the edge's height (lowest)")
+    seg = path[i_lift:i_strike + 1]
+    cross = np.flatnonzero((seg[:-1, 0] < start) & (seg[1:, 0] >= start))
+    if cross.size:
+        k = cross[0]
+        u = (start - seg[k, 0]) / (seg[k + 1, 0] - seg[k, 0])
+        z_at = seg[k, 2] + u * (seg[k + 1, 2] - seg[k, 2])
+        print(f"  {name:<8} crosses x = {start} m (the edge) {z_at - rise:+.3f} m above the edge")
+    else:
+        print(f"  {name:<8} does not cross the edge's x during the swing (ends at x = {seg[-1, 0]:.3f} m)")
+corner = np.array([start, rise])
+pts = [model.body_index(f"{first_side}_foot"), model.body_index(f"{first_side}_toe")]
+closest = np.inf
+for k in np.flatnonzero(np.isin(body, pts)):
+    b = body[k]
+    world = pos[i_lift:i_strike + 1, b] + rotate(quat[i_lift:i_strike + 1, b], np.broadcast_to(local[k], (i_strike + 1 - i_lift, 3)))
+    closest = min(closest, float(np.min(np.linalg.norm(world[:, [0, 2]] - corner, axis=1))))
+print(f"  closest approach of the foot's contact points to the edge: {closest:.3f} m (planned margin 0.04 m)")
 landed = [s for s in strikes if s[0] < len(t)]
 if landed:
     i, ts, side = landed[0]
