@@ -7,8 +7,9 @@ kept (no trajectory piles up), so what is measured is the simulator and JAX, not
 script:
 
 - constraint error: the largest joint constraint error of each chunk; drift is the ratio
-  of the last tenth of the chunks to the first tenth (after the first chunk, whose launch
-  is not steady walking). PASS when every chunk stays below 1e-4 m and the ratio below 10;
+  of its maximum over the last third of the chunks to that over the first third (after
+  the first chunk, whose launch is not steady walking). PASS when every chunk stays below
+  1e-4 m and the ratio below 10;
 - solver residual: the largest of each chunk (the walking equations are loose, so this is
   the joints' and contacts' rows);
 - memory: the process's resident set size after each chunk; PASS when its growth from
@@ -99,15 +100,17 @@ def summarize(rows, compile_time, fault, x0) -> dict:
     cons = np.array([r["constraint"] for r in rows])
     rss = np.array([r["rss"] for r in rows])
     steady = cons[1:] if len(cons) > 2 else cons
-    tenth = max(1, len(steady) // 10)
-    first, last = float(np.max(steady[:tenth])), float(np.max(steady[-tenth:]))
+    # Thirds, so that each side spans whole strides (a swing chunk's error is 30x a
+    # double-support one's): drift, not the gait's phase.
+    third = max(1, len(steady) // 3)
+    first, last = float(np.max(steady[:third])), float(np.max(steady[-third:]))
     drift = last / max(first, 1e-300)
     growth = float(rss[-1] - rss[0])
     out = dict(
         chunks=len(rows), simulated_seconds=rows[-1]["t"] if rows else 0.0,
         wall_seconds=float(sum(r["wall"] for r in rows)), compile_seconds=compile_time,
         steps_per_second=float(len(rows) * 1000 / max(sum(r["wall"] for r in rows), 1e-9)),
-        max_constraint_error=float(cons.max()), constraint_first_tenth=first, constraint_last_tenth=last,
+        max_constraint_error=float(cons.max()), constraint_first_third=first, constraint_last_third=last,
         constraint_drift_ratio=drift, max_residual=float(max(r["residual"] for r in rows)),
         distance=rows[-1]["x"] - x0 if rows else 0.0, torso_z_min=float(min(r["torso_z_min"] for r in rows)),
         rss_first_mb=float(rss[0]), rss_last_mb=float(rss[-1]), rss_max_mb=float(rss.max()),
@@ -134,8 +137,8 @@ def main(argv=None) -> int:
     print(f"soak: {out['chunks']} chunks, {out['simulated_seconds']:.1f} s simulated in {out['wall_seconds']:.0f} s "
           f"({out['steps_per_second']:.0f} steps/s; compile {out['compile_seconds']:.0f} s), walked "
           f"{out['distance']:.2f} m, torso z >= {out['torso_z_min']:.3f} m")
-    print(f"  constraint error: max {out['max_constraint_error']:.2e} m, first tenth {out['constraint_first_tenth']:.2e}, "
-          f"last tenth {out['constraint_last_tenth']:.2e} (drift x{out['constraint_drift_ratio']:.2f}): "
+    print(f"  constraint error: max {out['max_constraint_error']:.2e} m, first third {out['constraint_first_third']:.2e}, "
+          f"last third {out['constraint_last_third']:.2e} (drift x{out['constraint_drift_ratio']:.2f}): "
           f"{'PASS' if out['constraint_ok'] else 'FAIL'}")
     print(f"  solver residual: max {out['max_residual']:.2e}")
     print(f"  memory (RSS): {out['rss_first_mb']:.0f} MB after the first chunk, {out['rss_last_mb']:.0f} MB at the end "

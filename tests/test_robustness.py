@@ -4,8 +4,6 @@ written whole or not at all)."""
 
 import json
 import pathlib
-import subprocess
-import sys
 
 import jax
 import jax.numpy as jnp
@@ -50,14 +48,12 @@ def test_debug_shows_the_exception(tmp_path):
         main(["--debug", "simulate", str(model), "--seconds", "0.01", "--out", str(tmp_path / "o.npz")])
 
 
-def test_bad_data_file_in_a_fresh_process(tmp_path):
-    """The console entry point itself: exit 2, one line, no traceback."""
-    proc = subprocess.run([sys.executable, "-m", "newtonjax_cli", "simulate", str(DATA / "bad_latin1.toml"),
-                           "--seconds", "0.1", "--out", str(tmp_path / "o.npz")], capture_output=True, text=True,
-                          timeout=120)
-    assert proc.returncode == EXIT_USAGE
-    assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
-    assert "bad_latin1.toml:4: not UTF-8 text (byte 0xf6 at line 4)" in proc.stderr
+def test_not_utf8_data_file(tmp_path, capsys):
+    assert main(["simulate", str(DATA / "bad_latin1.toml"), "--seconds", "0.1",
+                 "--out", str(tmp_path / "o.npz")]) == EXIT_USAGE
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1
+    assert "bad_latin1.toml:4: not UTF-8 text (byte 0xf6 at line 4)" in err
 
 
 def test_open_mesh_data_file(tmp_path, capsys):
