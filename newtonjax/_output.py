@@ -29,7 +29,12 @@ def check_writable(path, force: bool = False) -> pathlib.Path:
 
 @contextlib.contextmanager
 def atomic_path(path, force: bool = False):
-    """Yield a temporary path beside `path`; rename it onto `path` only if the block succeeds."""
+    """Yield a temporary path beside `path`; rename it onto `path` only if the block succeeds.
+
+    Refuses an existing `path` unless `force` (`OutputExistsError`); the temporary file is
+    synced to disk before the rename and removed if the block fails, so `path` holds the
+    old file or the whole new one, never part of one.
+    """
     path = check_writable(path, force)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
     os.close(fd)
@@ -39,6 +44,9 @@ def atomic_path(path, force: bool = False):
     os.chmod(tmp, 0o666 & ~umask)
     try:
         yield pathlib.Path(tmp)
+        # On disk before the rename, so a crash leaves the old file or the whole new one.
+        with open(tmp, "rb+") as f:
+            os.fsync(f.fileno())
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):

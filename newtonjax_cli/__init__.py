@@ -75,9 +75,9 @@ def _cmd_simulate(args) -> int:
     import newtonjax as nj
     from newtonjax._diagnose import save_fault_state, simulate_checked
 
-    if args.seconds <= 0:
+    if not args.seconds > 0:  # NaN too
         raise UserError(f"--seconds must be positive, got {args.seconds}")
-    if args.dt <= 0:
+    if not args.dt > 0:
         raise UserError(f"--dt must be positive, got {args.dt}")
     # Refuse before the work, not after it (the fault file is written only on a fault).
     fault_path = fault_state_path(args.out)
@@ -132,9 +132,9 @@ def _cmd_simulate(args) -> int:
 def _walk_common(args, stairs, algorithm: str) -> int:
     from controllers.biped_run import parse_push, run_walk
 
-    if args.seconds <= 0:
+    if not args.seconds > 0:  # NaN too
         raise UserError(f"--seconds must be positive, got {args.seconds}")
-    if args.dt <= 0:
+    if not args.dt > 0:
         raise UserError(f"--dt must be positive, got {args.dt}")
     try:
         pushes = tuple(parse_push(p) for p in (args.push or ()))

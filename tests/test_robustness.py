@@ -267,3 +267,15 @@ def test_cli_plot_is_refused_before_the_work(tmp_path, capsys):
     rc = main(["simulate", "pendulum", "--seconds", "0.01", "--out", str(tmp_path / "o.npz"), "--plot", str(plot)])
     assert rc == EXIT_USAGE and plot.read_bytes() == b"old plot"
     assert not (tmp_path / "o.npz").exists() and "--force" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--seconds", "nan"], "--seconds must be positive, got nan"),
+    (["--seconds", "-1"], "--seconds must be positive, got -1.0"),
+    (["--seconds", "1", "--dt", "nan"], "--dt must be positive, got nan"),
+    (["--seconds", "1", "--dt", "0"], "--dt must be positive, got 0.0"),
+])
+def test_cli_bad_numbers(args, needle, tmp_path, capsys):
+    assert main(["simulate", "pendulum", *args, "--out", str(tmp_path / "o.npz")]) == EXIT_USAGE
+    err = capsys.readouterr().err
+    assert needle in err and len(err.strip().splitlines()) == 1 and not (tmp_path / "o.npz").exists()
