@@ -197,6 +197,10 @@ def test_constraint_error_names_the_joint(stiff):
     fault = diag.explain(model, bad)
     assert fault.kind == "constraint" and fault.step == 2 and fault.joints == ("rail",)
     assert "joint 'rail' (world - block) is off by 0.3" in fault.message
+    # `controllers.Program.step` records a step it stopped (a body past MAX_SPEED...) as inf.
+    flagged = eqx.tree_at(lambda t: t.constraint_error, traj, traj.constraint_error.at[3].set(jnp.inf))
+    fault = diag.explain(model, flagged)
+    assert fault.kind == "constraint" and fault.step == 3 and "flagged the step as blown up" in fault.message
 
 
 def test_cli_divergence_exits_3_and_saves_the_state(tmp_path, capsys):
