@@ -50,10 +50,12 @@ print("full version" if FULL else "short version", f"| {N_STEPS} steps of {DT:g}
 # ## The metric as a function of two parameters
 #
 # `metric(x)` puts `x = (time_in_air, torso_horizon)` into the parameter pytree, rolls the
-# walking program out and returns the COM's forward distance; it also returns the records
-# where a contact touched down, to see the heel strike. `value_and_tangent(x, v)` is its
-# value and directional derivative `d metric / dx . v` in one forward-mode pass, vmapped
-# over a batch of `(x, v)` pairs so that one compiled call evaluates everything below.
+# walking program out and returns the COM's forward distance; it also returns the
+# touch-down times, to see the heel strike. `value_and_tangent(x, v)` is its value and
+# directional derivative `d metric / dx . v` in one forward-mode pass (`jax.jvp`),
+# compiled once and called for every point below. (Forward mode: two parameters, no tape
+# to store. `jax.vmap` over the points would compile to one call, but under vmap every
+# branch and loop of the step runs for the whole batch, which was slower here.)
 
 # %%
 state0 = program.init_state(BASE)
@@ -66,44 +68,46 @@ def metric(x):
 
 
 @jax.jit
-@jax.vmap
 def value_and_tangent(x, v):
-    (value, aux), (tangent, _) = jax.jvp(metric, (x,), (v,))
+    value, tangent, aux = jax.jvp(metric, (x,), (v,), has_aux=True)
     return value, tangent, aux
+
+
+t0 = time.perf_counter()
+compiled = value_and_tangent.lower(jnp.asarray(X0), jnp.asarray(X0)).compile()
+print(f"compiled the rollout's jvp in {time.perf_counter() - t0:.1f} s")
+
+
+def evaluate(x, v):
+    """(value, directional derivative, touch-down records, touch-down times) as numpy."""
+    value, tangent, (touched, when) = compiled(jnp.asarray(x, float), jnp.asarray(v, float))
+    return float(value), float(tangent), np.asarray(touched), np.asarray(when)
 
 
 # %% [markdown]
 # ## AD against finite differences
 #
-# One batch: the base point with tangents along each parameter, the central-difference
-# points `x0 +- h e_i`, and the sweep points (tangent along the time in air). The finite
-# difference step `h = 1e-5` is small enough not to move a machine transition across a
-# step boundary (those are discrete: records at whole steps), large enough for float64
-# rounding (~1e-16 / h).
+# At `x0`: the derivative along each parameter by AD, and by central differences
+# `(f(x0 + h e_i) - f(x0 - h e_i)) / 2h`. The step `h = 1e-5` is small enough not to move a
+# machine transition across a step boundary (those are discrete: records at whole steps),
+# large enough for float64 rounding (~1e-16 / h).
 
 # %%
 h = 1e-5
 E = np.eye(2)
-X = [X0, X0, X0 + h * E[0], X0 - h * E[0], X0 + h * E[1], X0 - h * E[1]]
-V = [E[0], E[1], E[0], E[0], E[1], E[1]]
-sweep_x = [np.array([s, X0[1]]) for s in SWEEP]
-X += sweep_x
-V += [E[0]] * len(sweep_x)
 t0 = time.perf_counter()
-compiled = value_and_tangent.lower(jnp.asarray(np.stack(X)), jnp.asarray(np.stack(V))).compile()
-t_compile = time.perf_counter() - t0
-t0 = time.perf_counter()
-values, tangents, (touched, td_time) = jax.block_until_ready(compiled(jnp.asarray(np.stack(X)), jnp.asarray(np.stack(V))))
-t_run = time.perf_counter() - t0
-values, tangents = np.asarray(values), np.asarray(tangents)
-print(f"compile {t_compile:.1f} s, run {t_run:.1f} s ({len(X)} rollouts with their tangents)")
+f0, d_air, touched, when = evaluate(X0, E[0])
+_, d_horizon, _, _ = evaluate(X0, E[1])
+fd = [(evaluate(X0 + h * e, e)[0] - evaluate(X0 - h * e, e)[0]) / (2 * h) for e in E]
+print(f"6 rollouts with their tangents in {time.perf_counter() - t0:.1f} s")
 
-strike_records = np.flatnonzero(np.asarray(touched[0]))
-print("touch-downs in the base rollout at t =", np.round(np.asarray(td_time[0])[strike_records], 5), "s")
-assert strike_records.size > 0, "the rollout must contain a heel strike"
+strikes = np.flatnonzero(touched)
+print("touch-downs in the base rollout at t =", np.round(when[strikes], 5), "s")
+assert strikes.size > 0, "the rollout must contain a heel strike"
 
-ad = tangents[:2]
-fd = np.array([(values[2] - values[3]) / (2 * h), (values[4] - values[5]) / (2 * h)])
+ad = np.array([d_air, d_horizon])
+fd = np.array(fd)
+print(f"distance at x0: {f0:.6f} m")
 for name, a, f in zip(NAMES, ad, fd):
     print(f"d distance / d {name:<13}  AD {a:+.8f} m/s   FD {f:+.8f}   relative difference {abs(a - f) / abs(f):.1e}")
 np.testing.assert_allclose(ad, fd, rtol=1e-4, atol=1e-9)
@@ -118,8 +122,8 @@ assert np.all(np.abs(ad) > 1e-4)  # a real dependence, not a zero gradient
 # another step, a strike on another step) show as kinks or small jumps between points.
 
 # %%
-k0 = 6
-sv, st = values[k0:], tangents[k0:]
+sweep = [(f0, d_air) if np.isclose(x, X0[0]) else evaluate([x, X0[1]], E[0])[:2] for x in SWEEP]
+sv, st = np.array([v for v, _ in sweep]), np.array([d for _, d in sweep])
 fig, ax = plt.subplots(figsize=(7, 4))
 ax.plot(SWEEP, sv, "o-", color="C0", label="distance (rollout)")
 half = 0.4 * (SWEEP[1] - SWEEP[0]) if len(SWEEP) > 1 else 0.02

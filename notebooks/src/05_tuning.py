@@ -171,7 +171,7 @@ assert abs(abs(mu[0]) - exact) < 1e-3 * exact
 
 def unit_circle_plot(mu, title):
     th = np.linspace(0, 2 * np.pi, 400)
-    fig, ax = plt.subplots(figsize=(4.2, 4.2))
+    _, ax = plt.subplots(figsize=(4.2, 4.2))
     ax.plot(np.cos(th), np.sin(th), "k-", lw=1, label="unit circle")
     ax.plot(np.real(mu), np.imag(mu), "bo", label="multipliers")
     r = max(1.1, 1.1 * float(np.max(np.abs(mu))))
@@ -208,7 +208,7 @@ if FULL:
                               progress=True, key_metrics=("speed", "fall"))
     print("stop:", walk_result.stop_reason, "| loss", walk_result.history[0]["loss"], "->", walk_result.loss)
     print({k: float(getattr(walk_result.params, k)) for k in walk_space.names})
-    rc = cli(["stability", "--out", str(OUT / "stability"), "--force"])
+    assert cli(["stability", "--out", str(OUT / "stability"), "--force"]) == 0
     display(Image(filename=str(OUT / "stability" / "multipliers.png")))
 else:
     print("skipped in the short version (set NEWTONJAX_NB_FULL=1)")
