@@ -193,6 +193,19 @@ def test_cli_tune_writes_params_history_plot_and_summary(tmp_path, capsys):
     assert "unknown metric 'tip_y'" in capsys.readouterr().err
 
 
+def test_committed_configs_load():
+    import pathlib
+
+    root = pathlib.Path(__file__).resolve().parent.parent / "configs"
+    from tuning._config import load_config
+
+    arm = load_config(root / "tune_arm.toml")
+    assert arm.name == "arm" and arm.space.names == ("reach_duration", "tracking")
+    for name in ("tune_walk.toml", "tune_walk_nm.toml"):
+        data = __import__("tomllib").loads((root / name).read_text())
+        assert data["problem"]["name"] == "walk" and data["params"] and data["objective"]
+
+
 def test_config_errors_name_the_entry():
     bad = dict(ARM_CONFIG, params={"reach_duraton": {"lower": 0.1, "upper": 3.0}})
     with pytest.raises(ValueError, match="did you mean 'reach_duration'"):

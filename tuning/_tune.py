@@ -119,8 +119,8 @@ def tune(objective: Objective, space: ParamSpace, params0=None, *, solver: str =
     **Arguments:**
     - `objective`: an `Objective` (its scenario's horizon is used unless `stages` are given).
     - `space`: the tuned parameters and their bounds (`ParamSpace`).
-    - `params0`: the start (a parameter module, or a `{name: value}` dict of the tuned
-        ones); default `space.base`.
+    - `params0`: the start of the tuned fields (a parameter module, or a `{name: value}`
+        dict of them); default `space.base`. The untuned fields are always `space.base`'s.
     - `solver`: "bfgs" (optimistix BFGS, default), "lm" (optimistix Levenberg-Marquardt on
         `objective.residuals`), "nelder_mead" (optimistix, gradient-free), "lbfgsb"
         (jaxopt L-BFGS-B on the bounded values, `tuning._jaxopt`).
@@ -176,6 +176,8 @@ def tune(objective: Objective, space: ParamSpace, params0=None, *, solver: str =
         if reason not in ("converged", "iterations used", "loss below advance_below"):
             stop_reason = f"stage {s_index}: {reason}"
             break
+    if best is None and history:  # resumed after the last stage: nothing left to do
+        best = history[-1]
     best_z = jnp.asarray(best["z"], float) if best is not None else z
     params = space.params(best_z)
     if history_path is not None:
