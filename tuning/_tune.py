@@ -294,6 +294,10 @@ def _run_stage(obj, space, z, solver_name, stage, s_index, iteration, rtol, atol
         if k == 0:
             # optimistix's first step evaluates the start; the iterations are the steps after it.
             record(z_rec, loss, gnorm, aux, True, start=True)
+            if not math.isfinite(gnorm) and solver_name != "nelder_mead":
+                reason = ("non-finite gradient at the start (a NaN in the derivative of the rollout or of a "
+                          "metric): stopped")
+                break
             continue
         n_rejected = 0 if accepted else n_rejected + 1
         terminate, result = solver.terminate(fn, z, None, options, state, tags)

@@ -131,7 +131,13 @@ def torso_height(model: Model, traj: Trajectory, torso: str = "torso"):
 def torso_tilt(model: Model, traj: Trajectory, torso: str = "torso"):
     """Angle (rad) between the torso's z axis and the world vertical (T,)."""
     r = quat_to_matrix(traj.quat[:, model.body_index(torso)])
-    return jnp.arccos(jnp.clip(r[:, 2, 2], -1.0, 1.0))
+    # atan2(|horizontal part of z|, vertical part), not arccos(z_z): the same angle, with a
+    # finite gradient upright (arccos' is infinite at 1, and an upright start made every
+    # loss with a fall term NaN). The double where keeps sqrt's gradient at 0 finite.
+    s2 = jnp.square(r[:, 0, 2]) + jnp.square(r[:, 1, 2])
+    pos = s2 > 0
+    s = jnp.where(pos, jnp.sqrt(jnp.where(pos, s2, 1.0)), 0.0)
+    return jnp.arctan2(s, r[:, 2, 2])
 
 
 def torso_pitch(model: Model, traj: Trajectory, torso: str = "torso"):
