@@ -30,7 +30,9 @@ fi
 if [ ${#ARGS[@]} -eq 0 ]; then
   ARGS=(notebooks/)
 fi
-export MPLBACKEND=Agg
+# The kernels draw figures inline (matplotlib-inline); a backend forced from outside
+# (MPLBACKEND=Agg) would drop them from the outputs.
+unset MPLBACKEND
 if [ -n "$KEEP" ]; then
   "$PY" notebooks/build.py --execute "$KEEP" "${ARGS[@]}"
 else
