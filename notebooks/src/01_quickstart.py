@@ -17,10 +17,14 @@ import time
 import jax
 import matplotlib.pyplot as plt
 import numpy as np
+from IPython import get_ipython
 from IPython.display import Image, display
 
 import newtonjax as nj
 from newtonjax._animate import animate
+
+if get_ipython() is not None:  # importing newtonjax selects matplotlib's Agg backend: draw inline again
+    get_ipython().run_line_magic("matplotlib", "inline")
 
 FULL = os.environ.get("NEWTONJAX_NB_FULL") == "1"
 SECONDS = 10.0 if FULL else 3.0

@@ -18,11 +18,15 @@ import jax
 import jax.numpy as jnp
 import matplotlib.pyplot as plt
 import numpy as np
+from IPython import get_ipython
 
 import controllers as C
 import controllers.examples as ex
 import newtonjax as nj
 from newtonjax import COM, BodyAccelerations, JointAngle, Unknown
+
+if get_ipython() is not None:  # importing newtonjax selects matplotlib's Agg backend: draw inline again
+    get_ipython().run_line_magic("matplotlib", "inline")
 
 FULL = os.environ.get("NEWTONJAX_NB_FULL") == "1"
 print("full version" if FULL else "short version")

@@ -17,11 +17,15 @@ import os
 import pathlib
 import tempfile
 
+from IPython import get_ipython
 from IPython.display import Image, display
 
 from controllers.biped_run import run_walk, setup, statistics_rows, statistics_table
 from controllers.walking import WalkParams
 from tuning.metrics import heel_strikes
+
+if get_ipython() is not None:  # importing newtonjax selects matplotlib's Agg backend: draw inline again
+    get_ipython().run_line_magic("matplotlib", "inline")
 
 FULL = os.environ.get("NEWTONJAX_NB_FULL") == "1"
 SECONDS = 20.0 if FULL else 3.0

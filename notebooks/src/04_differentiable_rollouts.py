@@ -26,10 +26,14 @@ import jax
 import jax.numpy as jnp
 import matplotlib.pyplot as plt
 import numpy as np
+from IPython import get_ipython
 
 import newtonjax as nj
 from controllers.walking import WalkParams, walking_program
 from tuning import metrics as M
+
+if get_ipython() is not None:  # importing newtonjax selects matplotlib's Agg backend: draw inline again
+    get_ipython().run_line_magic("matplotlib", "inline")
 
 FULL = os.environ.get("NEWTONJAX_NB_FULL") == "1"
 model = nj.load_model("biped")

@@ -23,11 +23,15 @@ import jax
 import jax.numpy as jnp
 import matplotlib.pyplot as plt
 import numpy as np
+from IPython import get_ipython
 from IPython.display import Image, display
 
 import controllers.examples as ex
 import tuning
 from newtonjax._animate import animate
+
+if get_ipython() is not None:  # importing newtonjax selects matplotlib's Agg backend: draw inline again
+    get_ipython().run_line_magic("matplotlib", "inline")
 
 FULL = os.environ.get("NEWTONJAX_NB_FULL") == "1"
 OUT = pathlib.Path(tempfile.mkdtemp(prefix="newtonjax-nb05-"))

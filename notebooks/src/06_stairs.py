@@ -24,12 +24,16 @@ import tempfile
 
 import matplotlib.pyplot as plt
 import numpy as np
+from IPython import get_ipython
 from IPython.display import Image, display
 from matplotlib.patches import Rectangle
 
 from controllers.biped_run import run_walk, setup
 from controllers.walking import ClimbParams, WalkParams
 from tuning.metrics import heel_strikes
+
+if get_ipython() is not None:  # importing newtonjax selects matplotlib's Agg backend: draw inline again
+    get_ipython().run_line_magic("matplotlib", "inline")
 
 FULL = os.environ.get("NEWTONJAX_NB_FULL") == "1"
 STAIRS = ({"start": 1.5, "steps": 8, "rise": 0.15, "run": 0.30} if FULL   # as biped_stairs.toml
