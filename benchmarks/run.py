@@ -353,28 +353,39 @@ def run_walking(cfg, results, walk):
 
 def run_grad(cfg, mjx, results, walk):
     model, prog, params, state = walk
-    n_chunks = max(1, int(round(cfg.grad_seconds / (cfg.chunk * DT))))
-    seconds = n_chunks * cfg.chunk * DT
+    n_steps = max(1, int(round(cfg.grad_seconds / DT)))
+    seconds = n_steps * DT
     x_goal = 0.5
 
     def loss(p):
-        # 5 s as chained 1000-step chunks: the forward reuses the walking chunk's compile,
-        # and the reverse pass one compiled VJP of a chunk.
-        final, traj, _ = walk_chunks(prog, state, p, n_chunks, cfg.chunk)
-        return (final.bodies.pos[0, 0] - x_goal) ** 2 + jnp.mean((traj.pos[:, 0, 2] - traj.pos[0, 0, 2]) ** 2)
+        # The walking program's own step in a scan of the whole horizon, rematerialised per
+        # step (`jax.checkpoint`): reverse mode then keeps only each step's state, not the
+        # step's intermediates (those of 1000 walking steps exhausted 23 GB). Jitted as a
+        # whole with its gradient: two compiles, each reused by every later call.
+        z0 = state.bodies.pos[0, 2]
 
-    vg = eqx.filter_value_and_grad(loss)
+        @jax.checkpoint
+        def body(carry, _):
+            st, acc = carry
+            st, _ = prog.step(st, DT, p)
+            return (st, acc + (st.bodies.pos[0, 2] - z0) ** 2), None
+
+        (final, acc), _ = jax.lax.scan(body, (state, jnp.zeros(())), None, length=n_steps)
+        return (final.bodies.pos[0, 0] - x_goal) ** 2 + acc / n_steps
+
+    fwd_fn = eqx.filter_jit(loss)
+    vg = eqx.filter_jit(eqx.filter_value_and_grad(loss))
     box = {}
 
     def fwd():
-        box["f"] = loss(params)
+        box["f"] = fwd_fn(params)
         return box["f"]
 
     def grad():
         box["g"] = vg(params)
         return box["g"]
 
-    log(f"grad: walking, {n_chunks} chunk(s) of {cfg.chunk} steps, forward and loss+gradient")
+    log(f"grad: walking, {n_steps} steps, forward and loss+gradient")
     timed = common.interleave({"forward": common.Case(common.timed_call(fwd), 1),
                                "loss+gradient": common.Case(common.timed_call(grad), 1)},
                               cfg.repeats, peer="forward")
@@ -384,7 +395,8 @@ def run_grad(cfg, mjx, results, walk):
     gd = {n: float(v) for n, v in zip(names, jax.tree.leaves(g))}
     out = {"walking": {
         "sim_seconds": seconds, "reported_sim_seconds": cfg.grad_target_seconds, "scaled": seconds != cfg.grad_target_seconds,
-        "loss": f"(torso x(T) - {x_goal})^2 + mean_t (torso z - z(0))^2, gradient over all {len(leaves)} WalkParams",
+        "loss": f"(torso x(T) - {x_goal})^2 + mean_t (torso z - z(0))^2, gradient over all {len(leaves)} WalkParams "
+                "(one scan of `Program.step`, each step rematerialised in the reverse pass: jax.checkpoint)",
         "forward": _timing_row(timed["forward"]), "loss_and_grad": _timing_row(timed["loss+gradient"]),
         "grad_over_forward": timed["loss+gradient"]["ratio_vs_peer"],
         "grad_over_forward_min": timed["loss+gradient"]["ratio_vs_peer_min"],
@@ -403,7 +415,12 @@ def run_grad(cfg, mjx, results, walk):
 
     def nj_height(vel):
         st = dataclasses.replace(st0, bodies=dataclasses.replace(st0.bodies, vel=vel))
-        return nj.rollout(nmodel, st, pn, DT)[0].bodies.pos[0, 2]
+
+        @jax.checkpoint  # as for walking, and as for MJX below
+        def body(s, _):
+            return nj.step(nmodel, s, DT)[0], None
+
+        return jax.lax.scan(body, st, None, length=pn)[0].bodies.pos[0, 2]
 
     nj_f, nj_vg = jax.jit(nj_height), jax.jit(jax.value_and_grad(nj_height))
     v0 = st0.bodies.vel
@@ -416,8 +433,14 @@ def run_grad(cfg, mjx, results, walk):
         mx = mjx.put_model(m)
         roll = mjx_rollout_fn(mjx, mx, pn)
 
+        d0 = mjx.make_data(mx)
+
         def mjx_height(qv):
-            return roll(qv)[0].qpos[2]
+            @jax.checkpoint
+            def body(d, _):
+                return mjx.step(mx, d), None
+
+            return jax.lax.scan(body, d0.replace(qvel=qv), None, length=pn)[0].qpos[2]
 
         mjx_f, mjx_vg = jax.jit(mjx_height), jax.jit(jax.value_and_grad(mjx_height))
         q0 = jnp.asarray(qvel)
@@ -522,7 +545,7 @@ def markdown(res) -> str:
     label = {"quick": "**--quick run** (short horizons, few repeats: indicative only)",
              "smoke": "**--smoke run** (plumbing check only: the numbers mean nothing)",
              "full": "full run"}[cfg["mode"]]
-    lines += [f"# newtonjax benchmarks ({cfg['mode']})", "",
+    lines += [f"# newtonjax benchmarks ({cfg['mode']}{'' if res.get('complete', True) else ', INCOMPLETE: still running or cut short'})", "",
               f"{label}. {meta['date']}; {meta['cpu_model']}, {meta['cpu_count']} cores "
               f"({meta['usable_cores']} usable), load average {meta['load_average'][0]:.2f} at the start, "
               f"{res['load_average_end'][0]:.2f} at the end; " + ", ".join(f"{k} {v}" for k, v in meta["versions"].items() if v)
@@ -653,18 +676,26 @@ def main(argv=None):
             res["errors"][section] = f"{type(err).__name__}: {err}"
             log(f"section {section} FAILED:\n{traceback.format_exc()}")
         res.setdefault("section_wall_s", {})[section] = time.perf_counter() - t0
+        _write(res, json_path, md_path, t_start, final=False)  # a run cut short keeps what it measured
+    md = _write(res, json_path, md_path, t_start, final=True)
+    print(md)
+    return res
+
+
+def _write(res, json_path, md_path, t_start, final):
+    """Targets, totals and both files from what has been measured so far; returns the markdown."""
     res["targets"] = targets(res)
     res["total_wall_s"] = time.perf_counter() - t_start
     res["load_average_end"] = list(os.getloadavg())
+    res["complete"] = final
     md = markdown(res)
-    print(md)
     if json_path:
         pathlib.Path(json_path).write_text(json.dumps(res, indent=2) + "\n")
-        log(f"wrote {json_path}")
     if md_path:
         pathlib.Path(md_path).write_text(md + "\n")
-        log(f"wrote {md_path}")
-    return res
+    if final and (json_path or md_path):
+        log(f"wrote {json_path or ''} {md_path or ''}")
+    return md
 
 
 if __name__ == "__main__":
