@@ -286,3 +286,30 @@ def test_floquet_multipliers_of_a_limit_cycle_match_the_analytic_value():
     x1 = P(x0)[0]
     assert float(tuning.periodicity_residual(P, x0)) > 0.01
     assert float((x1[0] - x_star[0]) / (x0[0] - x_star[0])) == pytest.approx(exact, rel=0.05)
+
+
+def test_touchdown_sections_pick_the_strikes_of_one_foot():
+    import types
+
+    import newtonjax as nj
+
+    model = nj.load_model("biped")
+    slots = S._foot_slots(model, "right")
+    T, n = 12, model.n_bodies
+    down = np.array([1, 1, 0, 0, 0, 1, 1, 0, 0, 1, 1, 0], bool)  # strikes at records 5 and 9
+    mode = np.zeros((T, model.n_contacts), int)
+    mode[np.ix_(down, slots)] = 1
+    mode[:, ~slots] = 1  # the other foot stays down
+    rng = np.random.default_rng(1)
+    traj = types.SimpleNamespace(contact_mode=jnp.asarray(mode), pos=jnp.asarray(rng.normal(size=(T, n, 3))),
+                                 quat=jnp.asarray(rng.normal(size=(T, n, 4))), vel=jnp.asarray(rng.normal(size=(T, n, 3))),
+                                 omega=jnp.asarray(rng.normal(size=(T, n, 3))))
+    foot = model.body_index("right_foot")
+    for from_end in (False, True):
+        x, count = S.touchdown_sections(model, traj, "right", 2, from_end=from_end)
+        assert int(count) == 2
+        for row, i in zip(x, (5, 9)):
+            b = S.BodyState(traj.pos[i], traj.quat[i], traj.vel[i], traj.omega[i])
+            np.testing.assert_array_equal(np.asarray(row), np.asarray(S.body_vector(b, traj.pos[i, foot, 0])))
+    back = S.vector_bodies(x[0], n, traj.pos[5, foot, 0])
+    np.testing.assert_allclose(np.asarray(back.pos), np.asarray(traj.pos[5]), rtol=0, atol=1e-15)
