@@ -551,6 +551,12 @@ def markdown(res) -> str:
               f"{res['load_average_end'][0]:.2f} at the end; " + ", ".join(f"{k} {v}" for k, v in meta["versions"].items() if v)
               + f"; commit {meta['git_commit']}. CPU only, float64, dt = 1 ms, semi-implicit Euler; "
               f"median [min, max] of {cfg['repeats']} runs after compilation; ratios paired per round.", ""]
+    for p in res.get("provenance", []):
+        lines += [f"- sections {', '.join(p['sections'])}: a separate {cfg['mode']} process started {p['date']}, "
+                  f"load average {p['load_average'][0]:.2f}" + ("" if p["complete"] else " (cut short)")]
+    if res.get("provenance"):
+        lines += ["", "(Measured in separate processes to fit the time available: the ratios are each paired "
+                      "inside one process, so they still compare like with like.)", ""]
     if "targets" in res and res["targets"]:
         lines += ["## The issue's targets", "", "| target | measured | met |", "|---|---|---|"]
         for t in res["targets"].values():
