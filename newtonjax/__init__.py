@@ -5,7 +5,15 @@ coordinates, named equation slots switched on and off at run time, a quadratic c
 picks the motion where the equations leave it open.
 """
 
-import jax as _jax
+import os as _os
+
+# The solves are small dense factorizations (a few hundred unknowns), which LAPACK runs
+# fastest on one thread: OpenBLAS's threads only add overhead there, and on a busy
+# machine they spin against each other (measured: a 154 x 154 LU 300x slower with 12
+# processes on 2 cores). Set before JAX loads LAPACK; a user's own setting wins.
+_os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import jax as _jax  # noqa: E402
 
 # Physics runs in float64 (DESIGN.md section 1).
 _jax.config.update("jax_enable_x64", True)

@@ -57,7 +57,7 @@ def _passive_law(model: Model, inst: Instant):
 
 
 def assemble(model: Model, equations: Equations, state: State, params=None, inst: Instant | None = None,
-             dt=None, impulse: bool = False, vn_target=None) -> System:
+             dt=None, impulse: bool = False, vn_target=None, contacts: bool = True) -> System:
     """Build the instant's equation system.
 
     - `dt`: velocity-level joint and contact rows for a semi-implicit step of `dt`.
@@ -65,6 +65,8 @@ def assemble(model: Model, equations: Equations, state: State, params=None, inst
       velocity jumps for accelerations (dt = 1) and impulses for forces; no gravity or
       other smooth forces, actuators and springs give no impulse, control equations and
       Q are off, joints stay together in velocity, and contacts reach `vn_target`.
+    - `contacts=False`: leave the contact rows out (the active-set passes add them,
+      `_events.solve_contacts`); the contact geometry is still computed.
     """
     layout = equations.layout
     if inst is None:
@@ -92,10 +94,11 @@ def assemble(model: Model, equations: Equations, state: State, params=None, inst
     A_parts = [jnp.concatenate([Aj, jnp.zeros((Aj.shape[0], n_z))], 1)]
     b_parts, act_parts = [bj], [jnp.ones(Aj.shape[0], bool)]
     if geom is not None:
-        Ac, bc = contact_rows(model, layout, geom, state.contact_mode, state.contact_dir, dt, vn_target)
-        A_parts.append(Ac)
-        b_parts.append(bc)
-        act_parts.append(jnp.ones(bc.shape[0], bool))
+        if contacts:
+            Ac, bc = contact_rows(model, layout, geom, state.contact_mode, state.contact_dir, dt, vn_target)
+            A_parts.append(Ac)
+            b_parts.append(bc)
+            act_parts.append(jnp.ones(bc.shape[0], bool))
     loose_parts = []
     for i, slot in enumerate(equations.slots):
         J, rhs = slot.build(inst, state.slot_data[i])
@@ -132,11 +135,11 @@ def assemble(model: Model, equations: Equations, state: State, params=None, inst
     else:
         L, t, w = jnp.zeros((0, n_x)), jnp.zeros((0,)), jnp.zeros((0,))
 
-    if geom is not None:
+    if geom is not None and contacts:
         # HOLD contacts: rows on, force fixed at zero (see `_contact`).
         c0 = layout.contact_offset - 6 * nb
-        held = jnp.repeat(state.contact_mode == HOLD, 3)
-        pinned = pinned.at[c0: c0 + 3 * model.n_contacts].set(held)
+        pinned = pinned.at[c0: c0 + 3 * model.n_contacts].set(jnp.repeat(state.contact_mode == HOLD, 3))
+
     return System(
         inst=inst, bias=bias, wrench_map=B,
         A=jnp.concatenate(A_parts), b=jnp.concatenate(b_parts), active=jnp.concatenate(act_parts),

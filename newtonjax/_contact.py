@@ -173,8 +173,10 @@ def _point_rows(model, layout, geom):
     return jnp.concatenate([J, jnp.zeros((k, 3, layout.n_x - 6 * nb))], -1)
 
 
-def contact_rows(model, layout, geom: ContactGeom, mode, sdir, dt, vn_target=None):
-    """The 3 K contact rows `A x = b` for the modes (velocity-level over a step of `dt`).
+def contact_kinematic_rows(model, layout, geom: ContactGeom, dt, vn_target=None):
+    """The rows of a contact that sticks, (K, 3, n_x), and their right-hand sides (K, 3):
+    the relative point velocity after a step of `dt` along the normal and the two tangents
+    (velocity level, as the joints' rows). These do not depend on the modes.
 
     `vn_target`: normal velocity wanted after the step (default: push penetration out).
     """
@@ -185,10 +187,26 @@ def contact_rows(model, layout, geom: ContactGeom, mode, sdir, dt, vn_target=Non
     v_want = jnp.stack([vn_target, jnp.zeros(k), jnp.zeros(k)], -1)  # in (n, t1, t2)
     v_now = jnp.einsum("kij,kj->ki", frame, geom.vel)
     # Relative point velocity after the step: v + dt (a + alpha x arm) (no curvature term).
-    kin_rows = jnp.einsum("kij,kjx->kix", frame, _point_rows(model, layout, geom))
-    kin_rhs = (v_want - v_now) / dt
+    return jnp.einsum("kij,kjx->kix", frame, _point_rows(model, layout, geom)), (v_want - v_now) / dt
 
-    # Force rows on the slot's own 3 force columns: f = 0 (off) or Coulomb (slide).
+
+def force_selector(model, n_cols, offset):
+    """(K, 3, n_cols): picks each slot's three force components, which start at column `offset`."""
+    k = model.n_contacts
+    sel = np.zeros((k, 3, n_cols))
+    for i in range(k):
+        sel[i, np.arange(3), offset + 3 * i + np.arange(3)] = 1.0
+    return jnp.asarray(sel)
+
+
+def mode_rows(geom: ContactGeom, mode, sdir, kin_rows, kin_rhs, fsel):
+    """The 3 rows per slot that the modes switch on, over any columns (`kin_rows`, `kin_rhs`
+    from `contact_kinematic_rows`, possibly mapped; `fsel` from `force_selector`): the stick
+    rows (STICK, HOLD), the normal stick row and Coulomb's two force rows (SLIDE), or
+    f = 0 (OFF). A HOLD slot's force is also fixed at zero, by the solver (`_solve`).
+    **Returns:** `(A (K, 3, n), b (K, 3))`.
+    """
+    k = mode.shape[0]
     s = sdir
     slide_t = jnp.stack([geom.t1 + geom.mu[:, None] * jnp.sum(geom.t1 * s, -1, keepdims=True) * geom.normal,
                          geom.t2 + geom.mu[:, None] * jnp.sum(geom.t2 * s, -1, keepdims=True) * geom.normal], 1)
@@ -196,13 +214,16 @@ def contact_rows(model, layout, geom: ContactGeom, mode, sdir, dt, vn_target=Non
     slide = (mode == SLIDE)[:, None, None]
     use_kin = jnp.concatenate([stick | slide, jnp.broadcast_to(stick, (k, 2, 1))], 1)  # (K, 3, 1)
     force_rows = jnp.where(slide, jnp.concatenate([jnp.zeros((k, 1, 3)), slide_t], 1), jnp.eye(3))
-    F = jnp.zeros((k, 3, layout.n_x))
-    rows = np.arange(k)
-    fcols = layout.contact_offset + 3 * rows[:, None, None] + np.arange(3)[None, None, :]
-    F = F.at[rows[:, None, None], np.arange(3)[None, :, None], fcols].set(force_rows)
-    A = jnp.where(use_kin, kin_rows, F)
-    rhs = jnp.where(use_kin[..., 0], kin_rhs, 0.0)
-    return A.reshape(3 * k, layout.n_x), rhs.reshape(3 * k)
+    F = jnp.einsum("kij,kjx->kix", force_rows, fsel)
+    return jnp.where(use_kin, kin_rows, F), jnp.where(use_kin[..., 0], kin_rhs, 0.0)
+
+
+def contact_rows(model, layout, geom: ContactGeom, mode, sdir, dt, vn_target=None):
+    """The 3 K contact rows `A x = b` for the modes (`mode_rows`)."""
+    kin, rhs = contact_kinematic_rows(model, layout, geom, dt, vn_target)
+    A, b = mode_rows(geom, mode, sdir, kin, rhs, force_selector(model, layout.n_x, layout.contact_offset))
+    k = model.n_contacts
+    return A.reshape(3 * k, layout.n_x), b.reshape(3 * k)
 
 
 def point_velocity_after(geom: ContactGeom, acc, dt, model):

@@ -21,10 +21,10 @@ import numpy as np
 
 from ._assembly import assemble, make_instant
 from ._contact import (EDGE_FAR, HOLD, OFF, SPEED_TOL, STICK, TOUCH_TOL, contact_geometry,
-                       point_velocity_after, update_modes)
+                       contact_kinematic_rows, force_selector, mode_rows, point_velocity_after, update_modes)
 from ._integrate import advance
 from ._kinematics import BodyState, kinematics
-from ._solve import Solution, solve
+from ._solve import Solution, prepare, solve_rows
 
 N_PASSES = 6
 N_RELEASE_ONLY = 2  # the last passes only release contacts or let them slide
@@ -50,19 +50,30 @@ def solve_contacts(model, equations, state, params, dt, *, impulse=False, vn_tar
     next step, the sliding directions, and whether the last pass changed nothing.
     """
     layout = equations.layout
+    k, n_acc = model.n_contacts, 6 * model.n_bodies
 
-    # The kinematics do not depend on the modes: computed once for every pass.
+    # Everything but the contact rows is the same in every pass: the kinematics, the slots'
+    # rows, the cost, the elimination of the accelerations (`prepare`).
     inst = make_instant(model, equations, state, params)
+    base = assemble(model, equations, state, params, inst=inst, dt=dt, impulse=impulse, vn_target=vn_target,
+                    contacts=False)
+    prep = prepare(model, equations, base)
+    geom = base.geom
+    h = 1.0 if impulse else dt
+    kin, kin_rhs = contact_kinematic_rows(model, layout, geom, h, vn_target)
+    kin_y, rhs_y = prep.map_rows(kin.reshape(3 * k, -1), kin_rhs.reshape(3 * k))
+    kin_y, rhs_y = kin_y.reshape(k, 3, -1), rhs_y.reshape(k, 3)
+    # Contact forces are never pinned, so their columns over y are those over z.
+    fsel = force_selector(model, kin_y.shape[-1], layout.contact_offset - n_acc)
 
     hold = None if impulse or state.contact_hold is None else state.contact_hold
 
     def run(mode, sdir, engage=True):
-        st = eqx.tree_at(lambda s: (s.contact_mode, s.contact_dir), state, (mode, sdir))
-        system = assemble(model, equations, st, params, inst=inst, dt=dt, impulse=impulse, vn_target=vn_target)
-        sol = solve(model, equations, system)
-        h = 1.0 if impulse else dt
-        v_after = point_velocity_after(system.geom, sol.acc, h, model)
-        new_mode, new_sdir = update_modes(system.geom, mode, sdir, _contact_forces(model, layout, sol.x), v_after,
+        A, b = mode_rows(geom, mode, sdir, kin_y, rhs_y, fsel)
+        held = jnp.einsum("k,kjy->y", (mode == HOLD).astype(A.dtype), fsel)
+        sol = solve_rows(prep, A.reshape(3 * k, -1), b.reshape(3 * k), jnp.ones(3 * k), free=1.0 - held)
+        v_after = point_velocity_after(geom, sol.acc, h, model)
+        new_mode, new_sdir = update_modes(geom, mode, sdir, _contact_forces(model, layout, sol.x), v_after,
                                           engage, hold)
         if hold is not None:
             failed = (mode == HOLD) & (sol.residual > HOLD_RESIDUAL)
@@ -71,7 +82,6 @@ def solve_contacts(model, equations, state, params, dt, *, impulse=False, vn_tar
 
     # Every pass is one traced solve inside the scan (compile time is paid once); passes
     # after the modes settle are skipped by the cond. The first pass always runs.
-    geom = contact_geometry(model, inst.kin)
     blank = Solution(x=jnp.zeros(layout.n_x), acc=jnp.zeros((model.n_bodies, 6)), residual=jnp.asarray(0.0))
 
     def one_pass(carry, i):

@@ -16,6 +16,10 @@ corners) make the row block singular; the small constraint-force-mixing term cfm
 factorisation defined and resolves them in the least-squares sense, with a residual of
 order cfm on consistent rows. A relative 1e-12 regularisation of the forces picks the
 smallest internal forces where Q leaves them open.
+
+The solve is split in two (`prepare`, then `solve_rows`) so that the contact active-set
+passes, which change only the contact rows, reuse everything else: the elimination of the
+accelerations, the cost's Hessian, the base rows and their products.
 """
 
 from __future__ import annotations
@@ -40,6 +44,29 @@ class Solution(eqx.Module):
     residual: Float[Array, ""]  # max |A x - b| over active rows
 
 
+class Prepared(eqx.Module):
+    """What the solves of one instant share, whatever the extra (contact) rows: x = X y + x0
+    with y the free unknowns, the base rows over y, and (with cost terms) the cost's
+    regularised Hessian and gradient over y."""
+
+    P: Float[Array, "n_acc n_z"]  # acc per unit z
+    p0: Float[Array, " n_acc"]
+    keep: Float[Array, " n_z"]
+    s: Float[Array, " n_z"]
+    Ay: Float[Array, "n_rows n_y"]  # base rows over y
+    by: Float[Array, " n_rows"]
+    D: Float[Array, " n_rows"]
+    H: Float[Array | None, "n_y n_y"]  # with cost terms: Hessian (regularised) and gradient at y = 0
+    g: Float[Array | None, " n_y"]
+    hbar: Float[Array | None, ""]
+
+    def map_rows(self, A, b):
+        """Rows `A x = b` over all unknowns as rows over y."""
+        n_acc = self.P.shape[0]
+        x0 = jnp.concatenate([self.P @ self.s + self.p0, self.s])
+        return (A[:, :n_acc] @ self.P + A[:, n_acc:]) * self.keep, b - A @ x0
+
+
 def _apply_inv_mass(model: Model, inv_inertia_world, Y):
     """M^-1 Y for Y of shape (6 n_bodies, ...), block by block."""
     nb = model.n_bodies
@@ -49,11 +76,37 @@ def _apply_inv_mass(model: Model, inv_inertia_world, Y):
     return jnp.concatenate([lin, ang], 1).reshape(Y.shape)
 
 
-def _solve_range_space(Ay, by, D):
+def prepare(model: Model, equations: Equations, system: System) -> Prepared:
+    """Eliminate the accelerations and build what every solve of this instant shares."""
+    nb = model.n_bodies
+    n_acc = 6 * nb
+    inv_i = system.inst.kin.inv_inertia_world
+    P = _apply_inv_mass(model, inv_i, system.wrench_map)
+    p0 = _apply_inv_mass(model, inv_i, system.bias)
+    keep = (~system.pinned).astype(P.dtype)
+    s = system.pinned_value
+    x0 = jnp.concatenate([P @ s + p0, s])
+    Ay = (system.A[:, :n_acc] @ P + system.A[:, n_acc:]) * keep
+    by = system.b - system.A @ x0
+    D = system.active.astype(P.dtype)
+    H = g = hbar = None
+    if system.L.shape[0]:
+        Ly = (system.L[:, :n_acc] @ P + system.L[:, n_acc:]) * keep
+        r0 = system.L @ x0 - system.t
+        WLy = system.w[:, None] * Ly
+        Hq = Ly.T @ WLy
+        hd = jnp.diag(Hq)
+        hbar = jnp.mean(hd) + 1e-30
+        eps = equations.force_regularization * (hd + 1e-2 * hbar)
+        H = Hq + jnp.diag(eps * keep + hbar * (1.0 - keep))
+        g = WLy.T @ r0
+    return Prepared(P=P, p0=p0, keep=keep, s=s, Ay=Ay, by=by, D=D, H=H, g=g, hbar=hbar)
+
+
+def _solve_range_space(S, Ay, by, D):  # S = Ay Ay^T
     """Q = 1/2 |z|^2 only (no cost terms): H = I, so solve (D A A^T D) mu = -D b by Cholesky."""
     if Ay.shape[0] == 0:
         return jnp.zeros(Ay.shape[1])
-    S = Ay @ Ay.T
     diag = jnp.diag(S)
     scale = jnp.sum(diag * D) / jnp.maximum(jnp.sum(D), 1.0)
     K = D[:, None] * S * D[None, :] + jnp.diag(D * (CFM * diag + 1e-20 * scale) + (1.0 - D))
@@ -61,7 +114,7 @@ def _solve_range_space(Ay, by, D):
     return -(Ay.T @ (D * mu))
 
 
-def _solve_kkt(system, Ay, by, D, keep, x0, n_acc, P, force_regularization):
+def _solve_kkt(H, g, hbar, Ay, by, D):
     """With cost terms: the masked KKT system, solved by LU with pivoting.
 
     H = L_y^T W L_y is often singular where only the rows fix a direction (a user unknown
@@ -69,54 +122,43 @@ def _solve_kkt(system, Ay, by, D, keep, x0, n_acc, P, force_regularization):
     H^-1 there, while the KKT matrix stays well-posed as long as the active rows pin those
     directions down. The small regularisation picks the smallest internal forces.
     """
-    Ly = (system.L[:, :n_acc] @ P + system.L[:, n_acc:]) * keep
-    r0 = system.L @ x0 - system.t
-    WLy = system.w[:, None] * Ly
-    Hq = Ly.T @ WLy
-    hd = jnp.diag(Hq)
-    hbar = jnp.mean(hd) + 1e-30
-    eps = force_regularization * (hd + 1e-2 * hbar)
-    H = Hq + jnp.diag(eps * keep + hbar * (1.0 - keep))
-    g = WLy.T @ r0
     n_y = H.shape[0]
-    # Compliance on active rows (scaled like the rows' Schur complement |A_r|^2 / hbar)
-    # keeps redundant rows solvable; inactive rows read mu_r = 0.
+    # Compliance on active rows keeps redundant rows solvable; inactive rows read mu_r = 0.
     # Equilibrate the unknowns by sqrt(mean diag H) and the rows to unit length before the
     # LU: the rows mix accelerations of light feet with forces on the torso.
-    sy = jnp.full(n_y, 1.0 / jnp.sqrt(hbar))
-    As = Ay * sy[None, :]
+    sy = 1.0 / jnp.sqrt(hbar)
+    As = Ay * sy
     row2 = jnp.sum(As * As, -1)
     sr = 1.0 / jnp.sqrt(row2 + (row2 == 0))
     As = As * sr[:, None]
     c22 = -(1.0 - D) - D * CFM
-    Hs = H * sy[:, None] * sy[None, :]
-    K = jnp.block([[Hs, As.T * D[None, :]], [D[:, None] * As, jnp.diag(c22)]])
+    K = jnp.block([[H * (sy * sy), As.T * D[None, :]], [D[:, None] * As, jnp.diag(c22)]])
     sol = jnp.linalg.solve(K, jnp.concatenate([-g * sy, D * by * sr]))
     return sol[:n_y] * sy
 
 
+def solve_rows(prep: Prepared, A_extra=None, b_extra=None, D_extra=None, free=None) -> Solution:
+    """Solve with the prepared base rows plus extra rows over y (`Prepared.map_rows`), each
+    active where `D_extra` is 1 (the contact rows of one active-set pass), and the unknowns
+    where `free` (over y) is 0 fixed at zero (the forces of HOLD contacts)."""
+    Ay, by, D = prep.Ay, prep.by, prep.D
+    if A_extra is not None and A_extra.shape[0]:
+        Ay, by, D = jnp.concatenate([Ay, A_extra]), jnp.concatenate([by, b_extra]), jnp.concatenate([D, D_extra])
+    m = jnp.ones(Ay.shape[1]) if free is None else free
+    Aym = Ay * m
+    if prep.H is not None:
+        H = prep.H * (m[:, None] * m[None, :]) + jnp.diag(prep.hbar * (1.0 - m))
+        y = _solve_kkt(H, prep.g * m, prep.hbar, Aym, by, D) * m
+    else:
+        y = _solve_range_space(Aym @ Aym.T, Aym, by, D)
+    z = prep.keep * y + prep.s
+    acc = prep.P @ z + prep.p0
+    x = jnp.concatenate([acc, z])
+    # A x - b = A_y y - b_y on every row (x = X y + x0).
+    residual = jnp.max(jnp.abs(D * (Ay @ y - by)), initial=0.0)
+    return Solution(x=x, acc=acc.reshape(-1, 6), residual=residual)
+
+
 def solve(model: Model, equations: Equations, system: System) -> Solution:
     """Solve the instant's equation system for the accelerations and forces."""
-    nb = model.n_bodies
-    n_acc = 6 * nb
-    inv_i = system.inst.kin.inv_inertia_world
-    P = _apply_inv_mass(model, inv_i, system.wrench_map)  # acc per unit z
-    p0 = _apply_inv_mass(model, inv_i, system.bias)
-    keep = (~system.pinned).astype(P.dtype)
-    s = system.pinned_value
-    # x = X y + x0, with X = [P diag(keep); diag(keep)], x0 = [P s + p0; s].
-    x0 = jnp.concatenate([P @ s + p0, s])
-    A_acc, A_z = system.A[:, :n_acc], system.A[:, n_acc:]
-    Ay = (A_acc @ P + A_z) * keep
-    by = system.b - system.A @ x0
-    D = system.active.astype(P.dtype)
-
-    if system.L.shape[0]:
-        y = _solve_kkt(system, Ay, by, D, keep, x0, n_acc, P, equations.force_regularization)
-    else:
-        y = _solve_range_space(Ay, by, D)
-    z = keep * y + s
-    acc = P @ z + p0
-    x = jnp.concatenate([acc, z])
-    residual = jnp.max(jnp.abs(D * (system.A @ x - system.b)), initial=0.0)
-    return Solution(x=x, acc=acc.reshape(nb, 6), residual=residual)
+    return solve_rows(prepare(model, equations, system))
