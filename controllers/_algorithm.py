@@ -120,6 +120,7 @@ class Predicate:
 
 
 def as_predicate(p) -> Predicate:
+    """A `Predicate` from a predicate, `True`, or a jittable function of the context."""
     if isinstance(p, Predicate):
         return p
     if p is True:
@@ -213,6 +214,9 @@ def in_state(machine: str, state: str) -> Predicate:
 
 @dataclasses.dataclass(frozen=True)
 class Action:
+    """One action of a transition (built by `add_equation`, `remove_equation`, ...): what it
+    does (`kind`), to which slot or name, and its data; compiled at build time."""
+
     kind: str
     name: str
     spec: object = None  # an Equation, factory, Loose, quantity... per kind

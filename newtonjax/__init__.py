@@ -36,6 +36,13 @@ from ._io import (  # noqa: E402
     validate_spec as validate_spec,
 )
 from ._events import event_log as event_log  # noqa: E402
+from ._diagnose import (  # noqa: E402
+    Fault as Fault,
+    RolloutStatus as RolloutStatus,
+    explain as explain,
+    rollout_status as rollout_status,
+    simulate_checked as simulate_checked,
+)
 from ._kinematics import BodyState as BodyState  # noqa: E402
 from ._model import Model as Model, build_model as build_model  # noqa: E402
 from ._output import (  # noqa: E402
