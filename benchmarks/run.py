@@ -129,6 +129,14 @@ def make_config(args) -> Config:
     return cfg
 
 
+_SAVE = [lambda: None]  # main() sets it: writes what has been measured so far
+
+
+def save_progress():
+    """Write the results measured so far (a run cut short keeps every finished figure)."""
+    _SAVE[0]()
+
+
 def log(msg):
     print(f"[{time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
 
@@ -296,6 +304,7 @@ def run_scenes(cfg, mjx, results):
         results["scenes"][name] = {
             "n_bodies": len(spec.bodies), "n_contacts": model.n_contacts, "engines": rows, "notes": notes,
             "checks": scene_diagnostics(name, model, nj_box["out"], mj_data, mjx_box)}
+        save_progress()
 
 
 # --- walking ----------------------------------------------------------------------------------
@@ -360,7 +369,7 @@ def run_grad(cfg, mjx, results, walk):
     def loss(p):
         # The walking program's own step in a scan of the whole horizon, rematerialised per
         # step (`jax.checkpoint`): reverse mode then keeps only each step's state, not the
-        # step's intermediates (those of 1000 walking steps exhausted 23 GB). Jitted as a
+        # step's intermediates (a run without it died, most likely out of memory, on a 23 GB machine). Jitted as a
         # whole with its gradient: two compiles, each reused by every later call.
         z0 = state.bodies.pos[0, 2]
 
@@ -405,6 +414,8 @@ def run_grad(cfg, mjx, results, walk):
                    "grad_norm": float(np.linalg.norm(leaves)),
                    "dloss_dstep_length": gd.get("step_length"), "dloss_dtime_in_air": gd.get("time_in_air")},
     }}
+    results["grad"] = out
+    save_progress()
 
     # Nearest equivalent in both engines: d(final torso height)/d(initial velocities),
     # through the passive biped with contact.
@@ -476,7 +487,7 @@ def _timing_row(s):
 def run_vmap(cfg, mjx, results, walk):
     model, prog, params, state = walk
     n = cfg.vmap_steps
-    rows = {}
+    rows = results["vmap"] = {}
     for b in BATCHES:
         sl = jnp.linspace(0.2, 0.3, b) if b > 1 else jnp.array([0.25])
         batch = jax.tree.map(lambda v: jnp.broadcast_to(v, (b,)), params)
@@ -487,6 +498,7 @@ def run_vmap(cfg, mjx, results, walk):
                               cfg.repeats)["w"]
         rows[f"newtonjax walking x{b}"] = {"engine": "newtonjax", "scene": "walking", "batch": b, "steps": n,
                                            **_timing_row(s), "steps_x_batch_per_s": s["rate"]}
+        save_progress()
     if mjx is not None:
         spec = scene_spec("biped")
         m, _, qvel = mujoco_model(spec)
@@ -501,7 +513,7 @@ def run_vmap(cfg, mjx, results, walk):
                                   cfg.repeats)["m"]
             rows[f"mjx passive biped x{b}"] = {"engine": "mjx (CPU)", "scene": "biped passive, contact", "batch": b,
                                                "steps": n, **_timing_row(s), "steps_x_batch_per_s": s["rate"]}
-    results["vmap"] = rows
+            save_progress()
 
 
 # --- report ------------------------------------------------------------------------------------
@@ -602,13 +614,14 @@ def markdown(res) -> str:
             r = gw[k]
             lines.append(f"| walking {k.replace('_', ' ')} | {_f(r['compile_s'])} | {_f(r['run_s'])} "
                          f"[{_f(r['run_min_s'])}, {_f(r['run_max_s'])}] |")
-        gp = g["passive_biped"]
+        gp = g.get("passive_biped", {"engines": {}, "sim_seconds": 0, "quantity": ""})
         for k, r in gp["engines"].items():
             lines.append(f"| passive biped {gp['sim_seconds']:g} s, {k} | {_f(r['compile_s'])} | {_f(r['run_s'])} "
                          f"[{_f(r['run_min_s'])}, {_f(r['run_max_s'])}] |")
         lines += ["", f"Walking loss+gradient / forward: {_f(gw['grad_over_forward'])}x "
                       f"[{_f(gw['grad_over_forward_min'])}, {_f(gw['grad_over_forward_max'])}] "
                       f"(gradient finite: {gw['checks']['grad_finite']}).",
+                  "" if "newtonjax_grad_over_forward" not in gp else
                   f"Passive biped ({gp['quantity']}): newtonjax gradient / forward "
                   f"{_f(gp['newtonjax_grad_over_forward'])}x"
                   + (f"; MJX gradient / forward {_f(gp['mjx_grad_over_forward'])}x; newtonjax gradient / MJX gradient "
@@ -627,6 +640,8 @@ def markdown(res) -> str:
         lines += [f"MJX: {res['mjx_note']}", ""]
     for section, err in res.get("errors", {}).items():
         lines += [f"**Section `{section}` failed:** {err}", ""]
+    for section, why in res.get("not_measured", {}).items():
+        lines += [f"**Section `{section}` not measured:** {why}", ""]
     if res.get("section_wall_s"):
         lines += ["Wall time per section (s, compiles included): "
                   + ", ".join(f"{k} {v:.0f}" for k, v in res["section_wall_s"].items()), ""]
@@ -664,6 +679,7 @@ def main(argv=None):
     res = {"meta": common.machine_info(mjx_version), "config": dataclasses.asdict(cfg), "mjx_note": mjx_note,
            "scenes": {}}
     t_start = time.perf_counter()
+    _SAVE[0] = lambda: _write(res, json_path, md_path, t_start, final=False)
     res["errors"] = {}
     walk = None
     for section in SECTIONS:
