@@ -105,6 +105,7 @@ class Config:
 
 
 def make_config(args) -> Config:
+    """The `Config` of the command line's mode, sections and MJX choice."""
     if args.smoke:
         cfg = Config("smoke", 2, {"tree9": 0.02, "biped": 0.02, "bouncing_ball": 0.02, "resting_box": 0.02},
                      0.02, 20.0, 20, 0.02, 5.0, 5, ("scenes",), False)
@@ -138,6 +139,7 @@ def save_progress():
 
 
 def log(msg):
+    """A timestamped progress line on stderr."""
     print(f"[{time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
 
 
@@ -167,6 +169,7 @@ def mujoco_model(spec):
 
 
 def newtonjax_case(model, n_steps):
+    """`nj.rollout` of `n_steps` from the model's initial state, as a `Case`; the box keeps the last output."""
     state = nj.init_state(model)
     box = {}
 
@@ -179,6 +182,7 @@ def newtonjax_case(model, n_steps):
 
 
 def mujoco_cases(m, qvel, n_steps):
+    """The `mj_step` loop and `mujoco.rollout` of `n_steps` from qpos0 and `qvel`, as `Case`s, and the loop's `MjData`."""
     d = mujoco.MjData(m)
 
     def reset():
@@ -231,6 +235,7 @@ def mjx_rollout_fn(mjx, mx, n_steps):
 
 
 def mjx_case(mjx, m, qvel, n_steps):
+    """The MJX rollout of `n_steps` from qpos0 and `qvel`, as a `Case`; the box keeps the last output."""
     t0 = time.perf_counter()
     mx = mjx.put_model(m)
     put_s = time.perf_counter() - t0
@@ -269,6 +274,7 @@ def scene_diagnostics(name, model, nj_out, mj_data, mjx_box):
 
 
 def run_scenes(cfg, mjx, results):
+    """Section `scenes`: every scene in every engine that can express it, round-robin."""
     for name, seconds in cfg.scene_seconds.items():
         n = max(1, int(round(seconds / DT)))
         spec = scene_spec(name)
@@ -310,6 +316,7 @@ def run_scenes(cfg, mjx, results):
 # --- walking ----------------------------------------------------------------------------------
 
 def walking_setup():
+    """`(model, program, params, state)` of the walking algorithm on the `biped`, params as float64 arrays."""
     from controllers.walking import WalkParams, walking_program
     model = nj.load_model("biped")
     prog = walking_program(model)
@@ -319,12 +326,14 @@ def walking_setup():
 
 
 def walk_chunks(prog, state, params, n_chunks, chunk):
+    """`n_chunks` walking rollouts of `chunk` steps, each continuing the last; returns the last's outputs."""
     for _ in range(n_chunks):
         state, traj, machine = prog.rollout(state, chunk, DT, params)
     return state, traj, machine
 
 
 def run_walking(cfg, results, walk):
+    """Section `walking`: 20 s (or a shorter, scaled run) of the walking algorithm."""
     model, prog, params, state = walk
     n_chunks = max(1, int(round(cfg.walk_seconds / (cfg.chunk * DT))))
     measured_s = n_chunks * cfg.chunk * DT
@@ -361,6 +370,7 @@ def run_walking(cfg, results, walk):
 # --- gradients --------------------------------------------------------------------------------
 
 def run_grad(cfg, mjx, results, walk):
+    """Section `grad`: loss + gradient against the forward, walking (newtonjax) and the passive biped (newtonjax, MJX)."""
     model, prog, params, state = walk
     n_steps = max(1, int(round(cfg.grad_seconds / DT)))
     seconds = n_steps * DT
@@ -485,6 +495,7 @@ def _timing_row(s):
 # --- vmap --------------------------------------------------------------------------------------
 
 def run_vmap(cfg, mjx, results, walk):
+    """Section `vmap`: throughput at 1, 16 and 64 parameter sets."""
     model, prog, params, state = walk
     n = cfg.vmap_steps
     rows = results["vmap"] = {}
@@ -552,6 +563,7 @@ def _f(x, nd=3):
 
 
 def markdown(res) -> str:
+    """The results as the markdown tables of `results.md`."""
     meta, cfg = res["meta"], res["config"]
     lines = []
     label = {"quick": "**--quick run** (short horizons, few repeats: indicative only)",
@@ -649,6 +661,7 @@ def markdown(res) -> str:
 
 
 def main(argv=None):
+    """Run the benchmark from command-line arguments; returns the results dict."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     mode = ap.add_mutually_exclusive_group()
     mode.add_argument("--quick", action="store_true", help="short horizons, 3 repeats (walking scaled from 2 s)")
