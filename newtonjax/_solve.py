@@ -56,9 +56,9 @@ class Prepared(eqx.Module):
     Ay: Float[Array, "n_rows n_y"]  # base rows over y
     by: Float[Array, " n_rows"]
     D: Float[Array, " n_rows"]
-    H: Float[Array | None, "n_y n_y"]  # with cost terms: Hessian (regularised) and gradient at y = 0
+    H: Float[Array | None, "n_y n_y"]  # with cost terms: the cost's Hessian and gradient at y = 0
     g: Float[Array | None, " n_y"]
-    hbar: Float[Array | None, ""]
+    force_regularization: float = eqx.field(static=True, default=1e-12)
 
     def map_rows(self, A, b):
         """Rows `A x = b` over all unknowns as rows over y."""
@@ -89,18 +89,15 @@ def prepare(model: Model, equations: Equations, system: System) -> Prepared:
     Ay = (system.A[:, :n_acc] @ P + system.A[:, n_acc:]) * keep
     by = system.b - system.A @ x0
     D = system.active.astype(P.dtype)
-    H = g = hbar = None
+    H = g = None
     if system.L.shape[0]:
         Ly = (system.L[:, :n_acc] @ P + system.L[:, n_acc:]) * keep
         r0 = system.L @ x0 - system.t
         WLy = system.w[:, None] * Ly
-        Hq = Ly.T @ WLy
-        hd = jnp.diag(Hq)
-        hbar = jnp.mean(hd) + 1e-30
-        eps = equations.force_regularization * (hd + 1e-2 * hbar)
-        H = Hq + jnp.diag(eps * keep + hbar * (1.0 - keep))
+        H = Ly.T @ WLy
         g = WLy.T @ r0
-    return Prepared(P=P, p0=p0, keep=keep, s=s, Ay=Ay, by=by, D=D, H=H, g=g, hbar=hbar)
+    return Prepared(P=P, p0=p0, keep=keep, s=s, Ay=Ay, by=by, D=D, H=H, g=g,
+                    force_regularization=equations.force_regularization)
 
 
 def _solve_range_space(S, Ay, by, D):  # S = Ay Ay^T
@@ -147,8 +144,16 @@ def solve_rows(prep: Prepared, A_extra=None, b_extra=None, D_extra=None, free=No
     m = jnp.ones(Ay.shape[1]) if free is None else free
     Aym = Ay * m
     if prep.H is not None:
-        H = prep.H * (m[:, None] * m[None, :]) + jnp.diag(prep.hbar * (1.0 - m))
-        y = _solve_kkt(H, prep.g * m, prep.hbar, Aym, by, D) * m
+        # The fixed unknowns drop out of the cost; the regularisation (relative to the
+        # Hessian's diagonal) is taken over the free ones, and the fixed ones get a unit
+        # (scaled) diagonal of their own.
+        Hq = prep.H * (m[:, None] * m[None, :])
+        hd = jnp.diag(Hq)
+        hbar = jnp.mean(hd) + 1e-30
+        free_all = prep.keep * m
+        eps = prep.force_regularization * (hd + 1e-2 * hbar)
+        H = Hq + jnp.diag(eps * free_all + hbar * (1.0 - free_all))
+        y = _solve_kkt(H, prep.g * m, hbar, Aym, by, D) * m
     else:
         y = _solve_range_space(Aym @ Aym.T, Aym, by, D)
     z = prep.keep * y + prep.s

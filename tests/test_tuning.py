@@ -281,10 +281,11 @@ def test_floquet_multipliers_of_a_limit_cycle_match_the_analytic_value():
     np.testing.assert_allclose(Jb, J, rtol=1e-10, atol=1e-14)
     Jfd = np.asarray(tuning.fd_jacobian(P, x_star, h=1e-5))
     np.testing.assert_allclose(Jfd, J, atol=1e-7)
-    # From off the cycle the periodicity residual is large, and shrinks by mu per stride.
-    x0 = jnp.array([1.1, 0.0])
+    # From off the cycle the periodicity residual is (1 - mu) times the offset, and the
+    # offset shrinks by mu per stride (to first order: a 1% offset, O(1%) nonlinearity).
+    x0 = jnp.array([1.01, 0.0])
     x1 = P(x0)[0]
-    assert float(tuning.periodicity_residual(P, x0)) > 0.01
+    assert float(tuning.periodicity_residual(P, x0)) == pytest.approx((1 - exact) * 0.01, rel=0.05)
     assert float((x1[0] - x_star[0]) / (x0[0] - x_star[0])) == pytest.approx(exact, rel=0.05)
 
 
