@@ -35,6 +35,7 @@ from ._custom_types import Array, Float, Int
 from ._equations import Equations, empty_equations
 from ._kinematics import BodyState, _row_tables, joint_rows, kinematics
 from ._model import Model
+from ._run import _chunk_size
 from ._state import State
 
 OK, NON_FINITE, ENERGY, CONSTRAINT, RESIDUAL = range(5)
@@ -356,15 +357,6 @@ def save_fault_state(path, model: Model, traj, fault: Fault, *, force: bool = Fa
         with open(tmp, "wb") as f:
             np.savez(f, **arrays)
     return path
-
-
-def _chunk_size(n: int, target: int) -> int:
-    if n <= target:
-        return n
-    for c in range(target, target // 4, -1):
-        if n % c == 0:
-            return c
-    return target
 
 
 def simulate_checked(model: Model, state: State, seconds: float, dt: float, *, equations: Equations | None = None,

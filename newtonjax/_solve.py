@@ -53,6 +53,7 @@ class Prepared(eqx.Module):
     p0: Float[Array, " n_acc"]
     keep: Float[Array, " n_z"]
     s: Float[Array, " n_z"]
+    x0: Float[Array, " n_x"]
     Ay: Float[Array, "n_rows n_y"]  # base rows over y
     by: Float[Array, " n_rows"]
     D: Float[Array, " n_rows"]
@@ -63,8 +64,7 @@ class Prepared(eqx.Module):
     def map_rows(self, A, b):
         """Rows `A x = b` over all unknowns as rows over y."""
         n_acc = self.P.shape[0]
-        x0 = jnp.concatenate([self.P @ self.s + self.p0, self.s])
-        return (A[:, :n_acc] @ self.P + A[:, n_acc:]) * self.keep, b - A @ x0
+        return (A[:, :n_acc] @ self.P + A[:, n_acc:]) * self.keep, b - A @ self.x0
 
 
 def _apply_inv_mass(model: Model, inv_inertia_world, Y):
@@ -96,7 +96,7 @@ def prepare(model: Model, equations: Equations, system: System) -> Prepared:
         WLy = system.w[:, None] * Ly
         H = Ly.T @ WLy
         g = WLy.T @ r0
-    return Prepared(P=P, p0=p0, keep=keep, s=s, Ay=Ay, by=by, D=D, H=H, g=g,
+    return Prepared(P=P, p0=p0, keep=keep, s=s, x0=x0, Ay=Ay, by=by, D=D, H=H, g=g,
                     force_regularization=equations.force_regularization)
 
 
