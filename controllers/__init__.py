@@ -50,6 +50,7 @@ from ._algorithm import (
     set_weight as set_weight,
     swap_roles as swap_roles,
 )
+from ._diagnose import explain_rollout as explain_rollout
 from ._lowlevel import (
     Loose as Loose,
     QuinticEquation as QuinticEquation,

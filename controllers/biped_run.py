@@ -45,6 +45,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import newtonjax as nj
+from newtonjax import _diagnose as core_diagnose
 from newtonjax._animate import animate as draw_animation
 from newtonjax._animate import frame_indices, plot_gait_summary
 from newtonjax._kinematics import BodyState, kinematics
@@ -52,6 +53,8 @@ from newtonjax._output import check_writable, save_json
 from newtonjax._run import DivergenceError, _chunk_size, _diagnose
 
 from . import walking
+from ._algorithm import MAX_JOINT_ERROR, MAX_SPEED, MAX_SPIN
+from ._diagnose import explain_rollout
 
 # A joint constraint error above this (m, or rad for orientation rows) is a blow-up.
 EXPLODING_CONSTRAINT_ERROR = 0.1
@@ -291,25 +294,35 @@ class _ProgressBar:
         self.stream.flush()
 
 
-def _first_bad(rec, limit: float) -> int | None:
-    """Index of the first record of a chunk with non-finite numbers or a joint constraint
-    error above `limit` (None: all good)."""
+def _first_bad(rec, limit: float, energy_limit: float = np.inf) -> int | None:
+    """Index of the first record of a chunk with non-finite numbers, a joint constraint
+    error above `limit` or an energy above `energy_limit` (J) (None: all good)."""
     arrays = [np.asarray(a) for a in (rec.pos, rec.quat, rec.vel, rec.omega)]
     finite = np.all([np.isfinite(a).all(axis=(1, 2)) for a in arrays], axis=0)
     err = np.asarray(rec.constraint_error)
-    bad = ~finite | ~np.isfinite(err) | (err > limit)
+    bad = ~finite | ~np.isfinite(err) | (err > limit) | ~(np.asarray(rec.energy) <= energy_limit)
     return int(np.argmax(bad)) if bad.any() else None
 
 
-def _divergence(model, rec, k: int, done: int, dt: float, state, limit: float) -> DivergenceError:
+def _divergence(model, rec, k: int, done: int, dt: float, state, limit: float,
+                energy_limit: float = np.inf) -> DivergenceError:
     """The error for bad record k of a chunk whose record 0 is step `done`: which step,
     time, bodies and quantities (or joint)."""
     step = done + k
     finite = all(np.isfinite(np.asarray(a[k])).all() for a in (rec.pos, rec.quat, rec.vel, rec.omega))
+    err = float(np.asarray(rec.constraint_error[k]))
     if not finite:
         what = f"non-finite {_diagnose(model, rec, k)}"
+    elif not err > limit and not float(np.asarray(rec.energy[k])) <= energy_limit:
+        kinetic = core_diagnose._kinetic_per_body(model, rec, k)
+        top = [int(b) for b in np.argsort(-kinetic)[:3]]
+        what = (f"exploding energy {float(np.asarray(rec.energy[k])):.4g} J (limit {energy_limit:.4g} J); "
+                "largest kinetic energies: " + ", ".join(f"{model.body_names[b]} {kinetic[b]:.3g} J" for b in top))
+    elif not np.isfinite(err):
+        what = ("the controllers' blow-up guard stopped the step (a body faster than "
+                f"{MAX_SPEED:g} m/s or {MAX_SPIN:g} rad/s, or a joint apart by {MAX_JOINT_ERROR:g} m); "
+                f"{_fastest(model, rec, max(k - 1, 0))}")
     else:
-        err = float(np.asarray(rec.constraint_error[k]))
         kin = kinematics(model, BodyState(rec.pos[k], rec.quat[k], rec.vel[k], rec.omega[k]))
         gap = np.linalg.norm(np.asarray(kin.point_c - kin.point_p), axis=-1)
         joint = ""
@@ -322,15 +335,52 @@ def _divergence(model, rec, k: int, done: int, dt: float, state, limit: float) -
                            step=step, time=step * dt, state=state)
 
 
+def _fastest(model, rec, k: int) -> str:
+    """The fastest body at record k (m/s and rad/s), for a blow-up's message."""
+    v = np.linalg.norm(np.asarray(rec.vel[k]), axis=-1)
+    w = np.linalg.norm(np.asarray(rec.omega[k]), axis=-1)
+    b = int(np.argmax(v + w))
+    return f"the step before it, body '{model.body_names[b]}' moved at {v[b]:.3g} m/s, {w[b]:.3g} rad/s"
+
+
+def _conflict(program, rec, state, params, dt, pushes, done: int, limit: float) -> dict | None:
+    """The first record of a chunk whose solver residual is above `limit` (the active hard
+    equations cannot all hold), explained with the algorithm's equation names by replaying
+    the chunk from `state` (its record 0, step `done`) to that instant; None when none."""
+    res = np.asarray(rec.residual)
+    over = ~(res <= limit)
+    over[0] = False  # record 0 is the state carried in, checked with the chunk before
+    if not over.any():
+        return None
+    k = int(np.argmax(over))
+    status = core_diagnose.RolloutStatus(code=jnp.asarray(core_diagnose.RESIDUAL, jnp.int32),
+                                         record=jnp.asarray(k, jnp.int32), value=jnp.asarray(res[k]))
+    fault = explain_rollout(program, state, rec, params, dt=dt, pushes=pushes, status=status, start_step=done,
+                            residual_limit=limit)
+    return dict(step=fault.step, time=float(np.asarray(rec.t)[k - 1]), residual=float(res[k]),
+                equations=list(fault.equations), joints=list(fault.joints), message=fault.message,
+                steps_over_limit=int(over.sum()))
+
+
 def rollout_chunks(program, params, n_steps: int, dt: float, *, pushes: tuple = (), chunk: int = CHUNK_STEPS,
                    progress: Callable | None = None, phase_names: Sequence[str] = (),
-                   constraint_limit: float = EXPLODING_CONSTRAINT_ERROR, on_compile: Callable | None = None):
+                   constraint_limit: float = EXPLODING_CONSTRAINT_ERROR, on_compile: Callable | None = None,
+                   residual_limit: float = core_diagnose.RESIDUAL_LIMIT, warn: Callable | None = None):
     """`n_steps` of `program` from its initial state in chunks of one compiled size.
+
+    Each chunk is checked before the next runs: non-finite numbers, a joint constraint
+    error above `constraint_limit` or an energy above `newtonjax.energy_scale`'s limit
+    (`ENERGY_GROWTH` x the scale above E(0)) raise `DivergenceError`; the first step whose
+    solver residual is above `residual_limit` (hard equations that cannot all hold) is
+    explained with the algorithm's equation names (`controllers.explain_rollout`), kept in
+    `stats["conflict"]` and passed to `warn(message)`; the rollout goes on.
 
     **Returns:** `(traj, machine, stats)`: the whole `Trajectory` (n_steps + 1 records), the
     machine states (n_steps + 1, n_machines) and `compile_time`, `run_time`, `wall_time`
-    (s). A last chunk shorter than the others runs whole and is cut (no second compile).
-    `progress(done, steps_per_second, phase)` is called after each chunk.
+    (s), `chunk`, `conflict` (None, or a dict: step, time, residual, equations, joints,
+    message, steps_over_limit within its chunk). A last chunk shorter than the others runs
+    whole and is cut (no second compile). `progress(done, steps_per_second, phase)` is
+    called after each chunk.
     """
     c = _chunk_size(n_steps, chunk)
     t_start = time.perf_counter()
@@ -341,6 +391,7 @@ def rollout_chunks(program, params, n_steps: int, dt: float, *, pushes: tuple = 
     fn = _compiled_chunk(program, st, c, dt, params, pushes)
     compile_time = time.perf_counter() - t0
     trajs, machines, done, run_time = [], [], 0, 0.0
+    energy_limit, conflict = np.inf, None
     while done < n_steps:
         t0 = time.perf_counter()
         new, rec, mach = fn(st)
@@ -350,17 +401,24 @@ def rollout_chunks(program, params, n_steps: int, dt: float, *, pushes: tuple = 
         rec = jax.tree.map(lambda a, k=keep: a[: k + 1], rec)
         mach = np.asarray(mach)[: keep + 1]
         first = 0 if not trajs else 1
-        bad = _first_bad(rec, constraint_limit)
+        if not trajs:
+            e0 = float(np.asarray(rec.energy[0]))
+            energy_limit = e0 + core_diagnose.ENERGY_GROWTH * float(core_diagnose.energy_scale(program.model, e0))
+        bad = _first_bad(rec, constraint_limit, energy_limit)
         if bad is not None:
-            err = _divergence(program.model, rec, bad, done, dt, st, constraint_limit)
+            err = _divergence(program.model, rec, bad, done, dt, st, constraint_limit, energy_limit)
             # What went before the bad record, for the outputs of a diverged run.
             parts = trajs + [jax.tree.map(lambda a, f=first, b=bad: a[f:b], rec)]
             mparts = machines + [mach[first:bad]]
             err.trajectory = jax.tree.map(lambda *a: jnp.concatenate(a), *parts)
             err.machine = np.concatenate(mparts)
             err.stats = {"compile_time": compile_time, "run_time": run_time,
-                         "wall_time": time.perf_counter() - t_start, "chunk": c}
+                         "wall_time": time.perf_counter() - t_start, "chunk": c, "conflict": conflict}
             raise err
+        if conflict is None and residual_limit is not None:
+            conflict = _conflict(program, rec, st, params, dt, pushes, done, residual_limit)
+            if conflict is not None and warn is not None:
+                warn(conflict["message"])
         trajs.append(jax.tree.map(lambda a, f=first: a[f:], rec))
         machines.append(mach[first:])
         st = _strong(new)
@@ -371,7 +429,7 @@ def rollout_chunks(program, params, n_steps: int, dt: float, *, pushes: tuple = 
             progress(done, done / max(run_time, 1e-9), phase)
     traj = jax.tree.map(lambda *a: jnp.concatenate(a), *trajs) if len(trajs) > 1 else trajs[0]
     stats = {"compile_time": compile_time, "run_time": run_time, "wall_time": time.perf_counter() - t_start,
-             "chunk": c}
+             "chunk": c, "conflict": conflict}
     return traj, np.concatenate(machines), stats
 
 
@@ -404,6 +462,7 @@ def statistics_rows(model, program, metrics: dict) -> list[tuple[str, object]]:
         ("steps", f"{m['n_steps']} of {m['dt']:g} s ({m['sim_time']:.2f} s simulated)"),
         ("fell", fall),
         *([("DIVERGED", m["divergence"])] if m.get("diverged") else []),
+        *([("CONFLICT", m["equation_conflict"]["message"])] if m.get("equation_conflict") else []),
         ("distance", _num(m["distance"], ".3f", " m")),
         ("mean speed", f"{_num(m['mean_speed'], '.3f', ' m/s')} (human walking: 1.2-1.4 m/s)"),
         ("heel strikes", m["steps"]),
@@ -503,8 +562,10 @@ def run_walk(seconds: float = 20.0, params=None, out=None, pushes: Sequence = ()
         if bar else None
     diverged = None
     try:
+        warn = bar.note if bar else (lambda text: print(f"{label}: {text}", file=sys.stderr))
         traj, machine, stats = rollout_chunks(program, params, n_steps, dt, pushes=pushes, chunk=chunk,
-                                              progress=bar, phase_names=first, on_compile=on_compile)
+                                              progress=bar, phase_names=first, on_compile=on_compile,
+                                              warn=lambda text: warn(f"warning: {text}"))
     except DivergenceError as e:
         if getattr(e, "trajectory", None) is None or len(e.machine) < 2:
             raise
@@ -519,7 +580,8 @@ def run_walk(seconds: float = 20.0, params=None, out=None, pushes: Sequence = ()
                                                   hasattr(walking, "climbing_program") else "walking_program"),
                    model=model.name, stairs=stairs, chunk=stats["chunk"], params=params_to_dict(params),
                    seconds_requested=n_steps * dt, diverged=diverged is not None,
-                   divergence=str(diverged) if diverged is not None else None)
+                   divergence=str(diverged) if diverged is not None else None,
+                   equation_conflict=stats.get("conflict"))
     if out is not None:
         _write_outputs(files, model, traj, machine, names, pushes, params, metrics, force=force, fps=fps,
                        animation_seconds=animation_seconds, bar=bar)

@@ -94,16 +94,3 @@ def dumps_model_spec(spec: ModelSpec) -> str:
         if item.group is not None:
             put("group", item.group)
     return "\n".join(out) + "\n"
-
-
-def dump_model_spec(spec: ModelSpec, path) -> None:
-    """Write a model file (see `dumps_model_spec`).
-
-    **Arguments:**
-
-    - `spec`: the `ModelSpec`.
-    - `path`: the `.toml` file to write.
-
-    **Returns:** nothing.
-    """
-    pathlib.Path(path).write_text(dumps_model_spec(spec), encoding="utf-8")

@@ -12,14 +12,15 @@ from ._model import Model  # noqa: E402
 from ._step import Trajectory  # noqa: E402
 
 
-def plot_trajectory(model: Model, traj: Trajectory, path=None, title: str | None = None):
+def plot_trajectory(model: Model, traj: Trajectory, path=None, title: str | None = None, *, force: bool = False):
     """Body COM paths, heights, energy, constraint error, and for contact models the
     contact forces, modes and touch-downs over time.
 
     **Arguments:**
     - `model`, `traj`: what was simulated and its record.
-    - `path`: if given, the figure is saved there (PNG) and closed.
+    - `path`: if given, the figure is saved there (PNG, written atomically) and closed.
     - `title`: figure title (default: the model's name).
+    - `force`: overwrite an existing `path` (otherwise `OutputExistsError`).
 
     **Returns:** the matplotlib `Figure` (None once saved to `path`).
     """
@@ -64,7 +65,12 @@ def plot_trajectory(model: Model, traj: Trajectory, path=None, title: str | None
             ax[2, 1].legend(fontsize=7, loc="upper right")
     fig.suptitle(title or model.name)
     if path is not None:
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
+        from ._output import atomic_path
+
+        try:
+            with atomic_path(path, force) as tmp:
+                fig.savefig(tmp, dpi=110, format="png")
+        finally:
+            plt.close(fig)
         return None
     return fig

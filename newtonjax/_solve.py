@@ -6,7 +6,8 @@ Pinned (passive) joint components are substituted. What is left is a convex QP i
 free part of z) with masked equality rows D (A y - b) = 0:
 
 - no cost terms (physics alone, Q = 1/2 |z|^2): range space, H = I,
-  (D A A^T D + cfm D + (I - D)) mu = -D b, by Cholesky;
+  (D A A^T D + cfm D + (I - D)) mu = -D b, by Cholesky (without contact rows, with two
+  steps of iterative refinement against the rows without cfm);
 - with cost terms: the masked KKT matrix [[H, A^T D], [D A, -(I - D) - cfm D]], by LU with
   pivoting, after equilibration. H = L^T W L is singular wherever only the rows fix a
   direction (a user unknown, a loop's internal forces), which the KKT form tolerates.
@@ -34,6 +35,7 @@ from ._equations import Equations
 from ._model import Model
 
 CFM = 1e-11
+REFINEMENT_STEPS = 2  # of the range-space solve (physics alone)
 
 
 class Solution(eqx.Module):
@@ -100,14 +102,29 @@ def prepare(model: Model, equations: Equations, system: System) -> Prepared:
                     force_regularization=equations.force_regularization)
 
 
-def _solve_range_space(S, Ay, by, D):  # S = Ay Ay^T
-    """Q = 1/2 |z|^2 only (no cost terms): H = I, so solve (D A A^T D) mu = -D b by Cholesky."""
+def _solve_range_space(S, Ay, by, D, refine: bool = False):  # S = Ay Ay^T
+    """Q = 1/2 |z|^2 only (no cost terms): H = I, so solve (D A A^T D) mu = -D b by Cholesky
+    (`refine`: then `REFINEMENT_STEPS` of iterative refinement)."""
     if Ay.shape[0] == 0:
         return jnp.zeros(Ay.shape[1])
     diag = jnp.diag(S)
     scale = jnp.sum(diag * D) / jnp.maximum(jnp.sum(D), 1.0)
-    K = D[:, None] * S * D[None, :] + jnp.diag(D * (CFM * diag + 1e-20 * scale) + (1.0 - D))
-    mu = jsl.cho_solve(jsl.cho_factor(K, lower=True), -D * by)
+    SD = D[:, None] * S * D[None, :]
+    K = SD + jnp.diag(D * (CFM * diag + 1e-20 * scale) + (1.0 - D))
+    factor = jsl.cho_factor(K, lower=True)
+    mu = jsl.cho_solve(factor, -D * by)
+    # Iterative refinement against the unregularised rows: where S is badly conditioned
+    # (light bodies far out on a chain, near-parallel axes) the compliance leaves a residual
+    # cfm * diag * mu, up to 1e-1 m/s^2 on random 3-body trees; each step multiplies it by
+    # about cfm * diag / lambda_min. Consistent redundant rows (a closed loop) have no
+    # residual outside S's range, so the steps leave their null-space part alone. Rows
+    # that are only nearly consistent (the four corners of a foot, each with its own
+    # impact or drift target) get their null-space multipliers, and the rounding those
+    # leave in the forces, doubled by each step. Contact passes are therefore not refined:
+    # refining them changed the walking biped's impacts at rounding level, and its 20 s
+    # walk then blew up at 8.9 s (the gait is chaotic; README, "The biped").
+    for _ in range(REFINEMENT_STEPS if refine else 0):
+        mu = mu + jsl.cho_solve(factor, -D * by - SD @ mu - (1.0 - D) * mu)
     return -(Ay.T @ (D * mu))
 
 
@@ -139,7 +156,8 @@ def solve_rows(prep: Prepared, A_extra=None, b_extra=None, D_extra=None, free=No
     active where `D_extra` is 1 (the contact rows of one active-set pass), and the unknowns
     where `free` (over y) is 0 fixed at zero (the forces of HOLD contacts)."""
     Ay, by, D = prep.Ay, prep.by, prep.D
-    if A_extra is not None and A_extra.shape[0]:
+    contact = A_extra is not None and A_extra.shape[0] > 0
+    if contact:
         Ay, by, D = jnp.concatenate([Ay, A_extra]), jnp.concatenate([by, b_extra]), jnp.concatenate([D, D_extra])
     m = jnp.ones(Ay.shape[1]) if free is None else free
     Aym = Ay * m
@@ -155,7 +173,7 @@ def solve_rows(prep: Prepared, A_extra=None, b_extra=None, D_extra=None, free=No
         H = Hq + jnp.diag(eps * free_all + hbar * (1.0 - free_all))
         y = _solve_kkt(H, prep.g * m, hbar, Aym, by, D) * m
     else:
-        y = _solve_range_space(Aym @ Aym.T, Aym, by, D)
+        y = _solve_range_space(Aym @ Aym.T, Aym, by, D, refine=not contact)
     z = prep.keep * y + prep.s
     acc = prep.P @ z + prep.p0
     x = jnp.concatenate([acc, z])

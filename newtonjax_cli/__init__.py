@@ -92,8 +92,7 @@ def _cmd_simulate(args) -> int:
     wall = time.perf_counter() - t0
     nj.save_trajectory(args.out, model, traj, force=args.force)
     if args.plot:
-        with nj._output.atomic_path(args.plot, args.force) as tmp:
-            nj.plot_trajectory(model, traj, tmp)
+        nj.plot_trajectory(model, traj, args.plot, force=args.force)
     if fault is not None:
         save_fault_state(fault_path, model, traj, fault, force=args.force)
         raise SimulationFault(fault, f"{fault}\n  the trajectory up to it is in {args.out}, the state before and at "

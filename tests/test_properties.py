@@ -9,9 +9,12 @@ array leaf of the `Model`, so every example of a structure reuses one compiled r
 Properties, over 0.4 s at dt = 1 ms (semi-implicit Euler, velocity-level joint rows),
 measured against the motion's own acceleration scale S = |g| + max|a| + L max|alpha| +
 L max|w|^2 (L: the model's size; a, alpha, w from the recorded velocities):
-- the solver's KKT residual is small: max |A x - b| <= 1e-4 S (the rows of a tree are
-  independent and consistent; measured up to 7e-6 S over 30 examples, which is
-  conditioning of the normal equations, not rounding: see the report of issue 8);
+- the solver's KKT residual is small: max |A x - b| <= 1e-6 S, and below the residual
+  limit (1e-3) at which `rollout_status` reports conflicting equations (the rows of a
+  tree are independent and consistent). Measured over 30 examples of each structure:
+  up to 4.7e-10 S (chains) and 3.7e-8 S (trees), 7.8e-6 m/s^2; before the range-space
+  solve refined its answer, the compliance left up to 6.9e-4 S (0.15 m/s^2), and 16 of
+  the 60 would have been reported as conflicts;
 - passive energy does not grow: semi-implicit Euler is symplectic for the unconstrained
   part and the velocity-level projection only removes energy, so max_t E(t) - E(0) is
   bounded by O(dt) of the model's energy scale; we require <= 10 dt M |g| L (measured:
@@ -30,6 +33,7 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings, strategies as st
 
 import newtonjax as nj
+from newtonjax._diagnose import RESIDUAL_LIMIT
 from newtonjax._spec import BodySpec, JointSpec, ModelSpec
 
 from helpers import assert_specs_equal
@@ -97,7 +101,8 @@ def _check_passive_rollout(spec: ModelSpec):
     scale = (G + np.max(np.abs(np.diff(v, axis=0))) / DT + size * np.max(np.abs(np.diff(w, axis=0))) / DT
              + size * np.max(np.abs(w)) ** 2)
     residual = float(jnp.max(traj.residual))
-    assert residual <= 1e-4 * scale, f"solver residual {residual:.3g} (scale {scale:.3g} m/s^2)"
+    assert residual <= 1e-6 * scale, f"solver residual {residual:.3g} (scale {scale:.3g} m/s^2)"
+    assert residual < RESIDUAL_LIMIT, f"a passive model would be reported as conflicting ({residual:.3g})"
     e = np.asarray(traj.energy)
     growth = float(np.max(e - e[0]))
     bound = 10 * DT * mass * G * size

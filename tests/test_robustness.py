@@ -13,6 +13,7 @@ import pytest
 import newtonjax as nj
 from newtonjax import _diagnose as diag
 from newtonjax._output import atomic_path, save_json, save_trajectory
+from newtonjax._run import DivergenceError
 from newtonjax_cli import EXIT_DIVERGED, EXIT_USAGE, main
 
 from test_model_files import BAD, _bad_meshes, _bad_text
@@ -133,6 +134,97 @@ def test_over_constrained_point_names_the_joint_and_the_equation(pendulum_eqs):
     assert "equation 'hold_tip'" in fault.message and "joint 'pivot'" in fault.message
 
 
+def test_program_conflict_is_named_with_the_machine_time():
+    """A control algorithm whose transition adds a second, different target for the elbow
+    while the first still holds: the conflict is found at the transition's step and named
+    by the algorithm's own equation names, after replaying the machines to that instant."""
+    import controllers as C
+
+    arm_model = nj.load_model("planar_arm")
+    ctl = C.Controller(arm_model)
+    arm = ctl.machine("arm", initial="START")
+    arm.transition("START", "HOLD", C.TRUE, [C.add_equation(C.set_angle_with_pd("elbow-hold", "elbow"),
+                                                            target=[0.0], horizon=0.5)])
+    arm.transition("HOLD", "BEND", C.after(0.02), [C.add_equation(C.set_angle_with_pd("elbow-bend", "elbow"),
+                                                                   target=[0.6], horizon=0.5)])
+    arm.transition("BEND", "RELAX", C.after(0.02), [C.remove_equation("elbow-bend")])
+    program = ctl.build()
+    state = program.init_state()
+    _, traj, machine = program.rollout(state, 60, 1e-3)
+    status = diag.rollout_status(arm_model, traj)
+    assert int(status.code) == diag.RESIDUAL
+    k = int(status.record)
+    # The fault is the first step solved in BEND, and only BEND's steps are faulty.
+    bend = program.state_names("arm").index("BEND")
+    assert int(machine[k - 1, 0]) != bend and int(machine[k, 0]) == bend
+    assert np.all(np.asarray(traj.residual)[np.asarray(machine[:, 0]) != bend][1:] < 1e-6)
+    fault = C.explain_rollout(program, state, traj, status=status)
+    assert fault.kind == "residual" and fault.step == k
+    assert set(fault.equations) == {"elbow-hold", "elbow-bend"}
+    assert f"t = {float(traj.t[k - 1]):.4f} s" in fault.message
+    # Without the replay the initial masks (nothing switched on) cannot name anything.
+    blind = diag.explain(arm_model, traj, status, equations=program.equations)
+    assert blind.equations == ()
+    # A chunk of a longer rollout reports whole-rollout step numbers.
+    shifted = C.explain_rollout(program, state, traj, status=status, start_step=1000)
+    assert shifted.step == k + 1000 and f"step {k + 1000}" in shifted.message
+
+
+def _arm_program(build):
+    """A control algorithm on the planar arm: `build(C, machine)` adds its transitions."""
+    import controllers as C
+
+    ctl = C.Controller(nj.load_model("planar_arm"))
+    build(C, ctl.machine("arm", initial="START"))
+    return ctl.build()
+
+
+def test_chunked_program_run_stops_on_exploding_energy():
+    """`rollout_chunks` (what `newtonjax walk` runs) stops when the energy explodes, before
+    any speed limit: a shoulder PD to a target 100 turns away spins the arm up."""
+    from controllers.biped_run import rollout_chunks
+
+    def spin(horizon):
+        def build(C, arm):
+            arm.transition("START", "SPIN", C.TRUE, [C.add_equation(C.set_angle_with_pd("spin", "shoulder"),
+                                                                     target=[600.0], horizon=horizon)])
+        return _arm_program(build)
+
+    with pytest.raises(DivergenceError, match=r"diverged at step \d+ \(t = .*\): exploding energy .* J "
+                                                 r"\(limit .* J\); largest kinetic energies: lower") as info:
+        rollout_chunks(spin(2.0), None, 400, 1e-3, chunk=100)
+    e = info.value
+    assert e.step > 1 and e.trajectory.t.shape[0] == e.step  # the records before the bad one are kept
+    # The speeds were still well inside the controllers' blow-up guard: energy tripped first.
+    assert float(np.abs(np.asarray(e.trajectory.vel)).max()) < 100.0
+    # A horizon of 0.05 s asks for 1e5 rad/s^2 at once: the guard stops the first step, and
+    # the message says it was the guard (not a joint coming apart).
+    with pytest.raises(DivergenceError, match=r"at step 1 .*the controllers' blow-up guard stopped the step"):
+        rollout_chunks(spin(0.05), None, 400, 1e-3, chunk=100)
+
+
+def test_chunked_program_run_reports_a_conflict_and_goes_on():
+    """A conflict in the third chunk is named with whole-rollout step numbers and the
+    algorithm's equation names; the run completes (only the report says it)."""
+    from controllers.biped_run import rollout_chunks
+
+    def build(C, arm):
+        arm.transition("START", "HOLD", C.TRUE, [C.add_equation(C.set_angle_with_pd("elbow-hold", "elbow"),
+                                                                 target=[0.0], horizon=0.5)])
+        arm.transition("HOLD", "BEND", C.after(0.25), [C.add_equation(C.set_angle_with_pd("elbow-bend", "elbow"),
+                                                                       target=[0.6], horizon=0.5)])
+        arm.transition("BEND", "RELAX", C.after(0.02), [C.remove_equation("elbow-bend")])
+
+    warnings = []
+    traj, machine, stats = rollout_chunks(_arm_program(build), None, 400, 1e-3, chunk=100, warn=warnings.append)
+    assert traj.t.shape == (401,)
+    c = stats["conflict"]
+    assert 250 <= c["step"] <= 252 and set(c["equations"]) == {"elbow-hold", "elbow-bend"}
+    assert c["residual"] > 1.0 and c["steps_over_limit"] == 20
+    assert f"step {c['step']} " in c["message"] and warnings == [c["message"]]
+    assert float(np.asarray(traj.residual)[c["step"]]) == pytest.approx(c["residual"])
+
+
 def test_status_under_jit(pendulum_eqs):
     model, eqs = pendulum_eqs
     _, traj = _run(model, eqs, nj.init_state(model, eqs, active=["swing_to_a", "swing_to_b"]))
@@ -240,15 +332,20 @@ def test_failed_write_keeps_the_old_file_and_leaves_no_temporary(stiff, tmp_path
 
 def test_writers_refuse_to_overwrite(tmp_path):
     spec = nj.load_model_spec(nj.example_path("pendulum"))
+    model = nj.load_model("pendulum")
+    _, traj = nj.rollout(model, nj.init_state(model), 5, 1e-3)
     for write in (lambda p, **kw: save_json(p, {"a": 1}, **kw),
-                  lambda p, **kw: nj.dump_model_spec(spec, p, **kw)):
+                  lambda p, **kw: nj.dump_model_spec(spec, p, **kw),
+                  lambda p, **kw: nj.plot_trajectory(model, traj, p, **kw)):
         path = tmp_path / "x"
         path.write_text("keep")
         with pytest.raises(nj.OutputExistsError, match="--force"):
             write(path)
         assert path.read_text() == "keep"
         write(path, force=True)
-        assert path.read_text() != "keep"
+        assert path.read_bytes() != b"keep"
+        assert [q.name for q in tmp_path.iterdir()] == ["x"]  # no temporary left beside it
+        path.unlink()
     assert json.loads(save_json(tmp_path / "j.json", {"b": 2}).read_text()) == {"b": 2}
     assert nj.load_model_spec(nj.dump_model_spec(spec, tmp_path / "m.toml")).name == "pendulum"
 

@@ -285,6 +285,7 @@ def test_walk_cli_writes_metrics_and_trajectory(tmp_path, capsys):
         assert key in metrics, key
     assert isinstance(metrics["fell"], bool)
     assert metrics["n_steps"] == 300
+    assert metrics["equation_conflict"] is None and metrics["diverged"] is False
     # Honest contact: never pulls, stays in the cone (solver precision).
     assert metrics["max_tensile_contact_force"] <= 1e-6
     assert metrics["friction_cone_violation"] <= 1e-6

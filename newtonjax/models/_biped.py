@@ -248,12 +248,14 @@ def write_bundled(folder=None) -> list[pathlib.Path]:
     **Returns:** the paths written.
     """
     from .._dump import dumps_model_spec
+    from .._output import atomic_path
 
     folder = pathlib.Path(__file__).parent if folder is None else pathlib.Path(folder)
     paths = []
     for name, kwargs in BUNDLED.items():
         path = folder / f"{name}.toml"
-        path.write_text(_header(kwargs) + "\n" + dumps_model_spec(biped_spec(**kwargs)), encoding="utf-8")
+        with atomic_path(path, force=True) as tmp:  # regenerating them replaces them
+            tmp.write_text(_header(kwargs) + "\n" + dumps_model_spec(biped_spec(**kwargs)), encoding="utf-8")
         paths.append(path)
     return paths
 
