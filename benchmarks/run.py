@@ -78,6 +78,7 @@ import newtonjax as nj  # noqa: E402
 DT = 1e-3
 SECTIONS = ("scenes", "walking", "grad", "vmap")
 BATCHES = (1, 16, 64)
+VMAP_LOOPS = [("vmap", "map")]  # set by --vmap-loops
 TARGETS = {
     "walking_20s_wall_s": ("20 s of walking in under 2 s wall after compile", 2.0),
     "walking_compile_s": ("walking compile under 15 s", 15.0),
@@ -499,17 +500,26 @@ def run_vmap(cfg, mjx, results, walk):
     model, prog, params, state = walk
     n = cfg.vmap_steps
     rows = results["vmap"] = {}
+    loops = VMAP_LOOPS[0]
+
+    def one(p):
+        return prog.rollout(state, n, DT, p)[0].bodies.pos
+
     for b in BATCHES:
         sl = jnp.linspace(0.2, 0.3, b) if b > 1 else jnp.array([0.25])
         batch = jax.tree.map(lambda v: jnp.broadcast_to(v, (b,)), params)
         batch = dataclasses.replace(batch, step_length=sl)
-        fn = jax.jit(jax.vmap(lambda p: prog.rollout(state, n, DT, p)[0].bodies.pos))
-        log(f"vmap: walking, batch {b}, {n} steps")
-        s = common.interleave({"w": common.Case(common.timed_call(lambda fn=fn, batch=batch: fn(batch)), n * b)},
-                              cfg.repeats)["w"]
-        rows[f"newtonjax walking x{b}"] = {"engine": "newtonjax", "scene": "walking", "batch": b, "steps": n,
-                                           **_timing_row(s), "steps_x_batch_per_s": s["rate"]}
-        save_progress()
+        # vmap runs both branches of every lax.cond of the step for every member; lax.map
+        # (what tuning.evaluate_batch uses on one CPU device) runs the members in turn.
+        for loop in loops:
+            fn = jax.jit(jax.vmap(one)) if loop == "vmap" else jax.jit(lambda bt: jax.lax.map(one, bt))
+            log(f"vmap: walking, batch {b}, {n} steps, {loop}")
+            s = common.interleave({"w": common.Case(common.timed_call(lambda fn=fn, batch=batch: fn(batch)), n * b)},
+                                  cfg.repeats)["w"]
+            key = f"newtonjax walking x{b}" + ("" if loop == "vmap" else " (lax.map)")
+            rows[key] = {"engine": "newtonjax" if loop == "vmap" else "newtonjax, lax.map", "scene": "walking",
+                         "batch": b, "steps": n, **_timing_row(s), "steps_x_batch_per_s": s["rate"]}
+            save_progress()
     if mjx is not None:
         spec = scene_spec("biped")
         m, _, qvel = mujoco_model(spec)
@@ -668,12 +678,18 @@ def main(argv=None):
     mode.add_argument("--smoke", action="store_true", help="plumbing check: scenes only, 20 steps, no MJX")
     ap.add_argument("--repeats", type=int, help="timed runs after compilation (>= 2)")
     ap.add_argument("--only", help=f"comma-separated sections of {','.join(SECTIONS)}")
+    ap.add_argument("--vmap-loops", default="vmap,map",
+                    help="how section vmap runs newtonjax's batches: vmap, map (jax.lax.map) or both (default)")
     ap.add_argument("--scenes", help="comma-separated scene names (default: tree9,biped,bouncing_ball,resting_box)")
     ap.add_argument("--no-mjx", action="store_true", help="skip MJX")
     ap.add_argument("--with-mjx", action="store_true", help="run MJX in --smoke too")
     ap.add_argument("--json", help="results JSON (default benchmarks/results.json; --smoke: none)")
     ap.add_argument("--md", help="markdown table (default benchmarks/results.md; --smoke: none)")
     args = ap.parse_args(argv)
+    loops = tuple(x.strip() for x in args.vmap_loops.split(",") if x.strip())
+    if not loops or any(x not in ("vmap", "map") for x in loops):
+        raise SystemExit(f"--vmap-loops: choose from vmap, map (comma-separated), not {args.vmap_loops!r}")
+    VMAP_LOOPS[0] = loops
     cfg = make_config(args)
     if args.scenes:
         names = [s.strip() for s in args.scenes.split(",") if s.strip()]

@@ -307,32 +307,45 @@ def _first_bad(rec, limit: float, energy_limit: float = np.inf) -> int | None:
 def _divergence(model, rec, k: int, done: int, dt: float, state, limit: float,
                 energy_limit: float = np.inf) -> DivergenceError:
     """The error for bad record k of a chunk whose record 0 is step `done`: which step,
-    time, bodies and quantities (or joint)."""
+    time, bodies and quantities (or joint); `.fault` holds the same as a `newtonjax.Fault`."""
     step = done + k
     finite = all(np.isfinite(np.asarray(a[k])).all() for a in (rec.pos, rec.quat, rec.vel, rec.omega))
     err = float(np.asarray(rec.constraint_error[k]))
+    energy = float(np.asarray(rec.energy[k]))
+    bodies, joints = (), ()
     if not finite:
+        kind, quantity, value, bound = "non-finite", "state", float("nan"), float("nan")
+        bodies = tuple(model.body_names[b] for b in range(model.n_bodies) if not all(
+            np.isfinite(np.asarray(a[k][b])).all() for a in (rec.pos, rec.quat, rec.vel, rec.omega)))
         what = f"non-finite {_diagnose(model, rec, k)}"
-    elif not err > limit and not float(np.asarray(rec.energy[k])) <= energy_limit:
+    elif not err > limit and not energy <= energy_limit:
+        kind, quantity, value, bound = "energy", "energy", energy, energy_limit
         kinetic = core_diagnose._kinetic_per_body(model, rec, k)
         top = [int(b) for b in np.argsort(-kinetic)[:3]]
-        what = (f"exploding energy {float(np.asarray(rec.energy[k])):.4g} J (limit {energy_limit:.4g} J); "
+        bodies = tuple(model.body_names[b] for b in top)
+        what = (f"exploding energy {energy:.4g} J (limit {energy_limit:.4g} J); "
                 "largest kinetic energies: " + ", ".join(f"{model.body_names[b]} {kinetic[b]:.3g} J" for b in top))
     elif not np.isfinite(err):
+        kind, quantity, value, bound = "constraint", "controllers' blow-up guard", err, limit
         what = ("the controllers' blow-up guard stopped the step (a body faster than "
                 f"{MAX_SPEED:g} m/s or {MAX_SPIN:g} rad/s, or a joint apart by {MAX_JOINT_ERROR:g} m); "
                 f"{_fastest(model, rec, max(k - 1, 0))}")
     else:
+        kind, quantity, value, bound = "constraint", "constraint error", err, limit
         kin = kinematics(model, BodyState(rec.pos[k], rec.quat[k], rec.vel[k], rec.omega[k]))
         gap = np.linalg.norm(np.asarray(kin.point_c - kin.point_p), axis=-1)
         joint = ""
         if len(gap):
             j = int(np.argmax(gap))
+            joints, bodies = (model.joint_names[j],), (model.body_names[model.joint_child[j]],)
             joint = (f"; joint '{model.joint_names[j]}' ({model.body_names[model.joint_child[j]]}) anchors "
                      f"{gap[j]:.3g} m apart")
         what = f"joint constraint error {err:.3g} (limit {limit:g}){joint}"
-    return DivergenceError(f"the simulation diverged at step {step} (t = {step * dt:.4f} s): {what}",
-                           step=step, time=step * dt, state=state)
+    message = f"the simulation diverged at step {step} (t = {step * dt:.4f} s): {what}"
+    out = DivergenceError(message, step=step, time=step * dt, state=state)
+    out.fault = core_diagnose.Fault(kind, step, float(np.asarray(rec.t[k])), quantity, value, bound, bodies,
+                                    joints, message=message)
+    return out
 
 
 def _fastest(model, rec, k: int) -> str:
@@ -411,6 +424,9 @@ def rollout_chunks(program, params, n_steps: int, dt: float, *, pushes: tuple = 
             parts = trajs + [jax.tree.map(lambda a, f=first, b=bad: a[f:b], rec)]
             mparts = machines + [mach[first:bad]]
             err.trajectory = jax.tree.map(lambda *a: jnp.concatenate(a), *parts)
+            # The record before the fault and the faulty one, for `fault.npz`.
+            err.fault_records = jax.tree.map(lambda a, b=bad: a[max(b - 1, 0): b + 1], rec)
+            err.fault_first_step = done + max(bad - 1, 0)
             err.machine = np.concatenate(mparts)
             err.stats = {"compile_time": compile_time, "run_time": run_time,
                          "wall_time": time.perf_counter() - t_start, "chunk": c, "conflict": conflict}
@@ -550,7 +566,8 @@ def run_walk(seconds: float = 20.0, params=None, out=None, pushes: Sequence = ()
     stairs = check_stairs(stairs)
     params = _resolve_params(params, algorithm)
     files = output_files(out, stairs=stairs, animate=animate) if out is not None else {}
-    for path in files.values():  # refuse before the work, not after it
+    fault_path = pathlib.Path(out) / "fault.npz" if out is not None else None
+    for path in [*files.values(), *([fault_path] if fault_path else [])]:  # refuse before the work, not after it
         check_writable(path, force)
     model, program = setup(stairs, algorithm)
     pushes = check_pushes(pushes, model)
@@ -591,9 +608,15 @@ def run_walk(seconds: float = 20.0, params=None, out=None, pushes: Sequence = ()
         if out is not None:
             print(f"wrote {pathlib.Path(out)}/: {', '.join(sorted(p.name for p in files.values()))}"
                   + (" (up to the divergence)" if diverged is not None else ""))
+    if out is not None and diverged is not None and getattr(diverged, "fault", None) is not None:
+        core_diagnose.save_fault_state(fault_path, model, diverged.fault_records, diverged.fault, force=force,
+                                       first_step=diverged.fault_first_step)
+    elif fault_path is not None and fault_path.exists():  # a stale one from an earlier run (--force)
+        fault_path.unlink()
     if diverged is not None:
         if out is not None:
-            diverged.args = (f"{diverged.args[0]} (the outputs up to it are in {out})",)
+            diverged.args = (f"{diverged.args[0]} (the outputs up to it are in {out}; the state before and at "
+                             f"the fault in {fault_path})",)
         raise diverged
     return traj, machine, metrics
 

@@ -327,7 +327,7 @@ def conflicting(residuals, limit: float = RESIDUAL_LIMIT):
     return [row for row in residuals if row[2] > limit and row[2] >= 0.01 * top]
 
 
-def save_fault_state(path, model: Model, traj, fault: Fault, *, force: bool = False):
+def save_fault_state(path, model: Model, traj, fault: Fault, *, force: bool = False, first_step: int = 0):
     """Write the records around a fault as an npz, atomically, for inspection.
 
     **Arguments:**
@@ -335,6 +335,8 @@ def save_fault_state(path, model: Model, traj, fault: Fault, *, force: bool = Fa
     - `model`, `traj`: what was simulated and its record.
     - `fault`: from `explain`.
     - `force`: overwrite an existing file.
+    - `first_step`: the step number of `traj`'s record 0, when `traj` is a window of a
+      longer rollout (`fault.step` counts from the rollout's start).
 
     **Returns:** the path. Fields: `t`, `pos`, `quat`, `vel`, `omega`, `energy`,
     `constraint_error`, `residual`, `contact_mode` of the record before the fault and of the
@@ -344,13 +346,16 @@ def save_fault_state(path, model: Model, traj, fault: Fault, *, force: bool = Fa
     """
     from ._output import atomic_path
 
-    k = fault.step
+    k = fault.step - first_step
+    if not 0 <= k < len(np.asarray(traj.t)):
+        raise ValueError(f"save_fault_state: the fault's step {fault.step} is not in the records given "
+                         f"(steps {first_step}..{first_step + len(np.asarray(traj.t)) - 1})")
     sel = slice(max(k - 1, 0), k + 1)
     arrays = {name: np.asarray(getattr(traj, name))[sel] for name in
               ("t", "pos", "quat", "vel", "omega", "energy", "constraint_error", "residual", "contact_mode")}
     arrays.update(
         body_names=np.array(model.body_names), joint_names=np.array(model.joint_names),
-        fault_kind=np.array(fault.kind), fault_step=np.array(k), fault_time=np.array(fault.time),
+        fault_kind=np.array(fault.kind), fault_step=np.array(fault.step), fault_time=np.array(fault.time),
         fault_message=np.array(fault.message), fault_bodies=np.array(fault.bodies, dtype=str),
         fault_joints=np.array(fault.joints, dtype=str), fault_equations=np.array(fault.equations, dtype=str))
     with atomic_path(path, force) as tmp:

@@ -107,3 +107,13 @@ def test_notebooks_match_their_sources_and_carry_no_outputs():
         assert code and all(not c.outputs and c.execution_count is None for c in code), path.name
         # Each runs short by default and reads the flag for the full version.
         assert "NEWTONJAX_NB_FULL" in "".join(c.source for c in code), path.name
+
+
+def test_readme_pictures_and_local_links_exist():
+    """Every picture and relative link of the README names a committed file."""
+    text = (ROOT / "README.md").read_text()
+    targets = re.findall(r"\]\(([^)#\s]+)\)", text)
+    local = [t for t in targets if "://" not in t]
+    assert any(t.endswith(".png") for t in local)  # the walking biped, the tuning curve
+    missing = [t for t in local if not (ROOT / t).exists()]
+    assert not missing, f"README links to missing files: {missing}"

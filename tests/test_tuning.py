@@ -234,6 +234,23 @@ print("OK", np.asarray(loss))
 """
 
 
+def test_batch_loops_agree():
+    """`evaluate_batch` by vmap and by lax.map: the same losses (one CPU device here, so
+    "auto" is "map"); an unknown loop is refused."""
+    import jax
+
+    cfg = config_from_dict(dict(ARM_CONFIG, problem=dict(ARM_CONFIG["problem"], seconds=0.05)))
+    z = tuning.sample_unconstrained(cfg.space, 3, jax.random.PRNGKey(1))
+    by_vmap, m_vmap = tuning.evaluate_batch(cfg.objective, cfg.space, z, loop="vmap")
+    by_map, m_map = tuning.evaluate_batch(cfg.objective, cfg.space, z)
+    assert np.ptp(np.asarray(by_map)) > 0
+    np.testing.assert_allclose(np.asarray(by_map), np.asarray(by_vmap), rtol=1e-12)
+    for key in m_map:
+        np.testing.assert_allclose(np.asarray(m_map[key]), np.asarray(m_vmap[key]), rtol=1e-12, atol=1e-14)
+    with pytest.raises(ValueError, match="loop must be one of"):
+        tuning.evaluate_batch(cfg.objective, cfg.space, z, loop="pmap")
+
+
 def test_vmap_batch_is_sharded_over_two_cpu_devices_and_matches_single_rollouts():
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

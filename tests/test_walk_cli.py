@@ -330,6 +330,36 @@ def test_push_is_recorded(tmp_path):
     np.testing.assert_allclose(data["pushes"], [[0.1, 0.0, 50.0, 0.0, 0.1]])
 
 
+def test_a_walk_that_blows_up_stops_and_keeps_its_outputs(tmp_path):
+    """A 1 MN shove on the torso (not physics gone wrong: a deliberate disturbance far past
+    anything the gait can take): the run stops at the first bad step with the step, the
+    time and the quantity, writes what went before it, and saves the state before and at
+    the fault in fault.npz."""
+    from newtonjax._run import DivergenceError
+
+    out = tmp_path / "w"
+    with pytest.raises(DivergenceError, match=r"diverged at step 10\d \(t = 0\.10\d+ s\): exploding energy .*torso")\
+            as info:
+        run_walk(seconds=0.2, out=out, progress=False, animate=False, chunk=200,
+                 pushes=[(0.1, 1e6, 0.0, 0.0, 0.05)])
+    e = info.value
+    assert "fault.npz" in str(e)
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["diverged"] is True and m["divergence"].startswith(str(e).split(" (the outputs")[0])
+    data = np.load(out / "trajectory.npz")
+    assert data["t"].shape == (e.step,)  # the records before the bad one
+    fault = np.load(out / "fault.npz")
+    assert str(fault["fault_kind"]) == "energy" and int(fault["fault_step"]) == e.step
+    assert fault["t"].shape == (2,) and fault["t"][1] == pytest.approx(e.step * 1e-3)
+    assert np.all(np.isfinite(fault["pos"]))  # what blew up is there to look at
+    assert fault["energy"][1] > fault["energy"][0] and "torso" in list(fault["fault_bodies"])
+    # A second run into the same folder is refused before the work, fault.npz included.
+    for name in ("metrics.json", "trajectory.npz", "params.json", "summary.png"):
+        (out / name).unlink()
+    with pytest.raises(nj.OutputExistsError, match="fault.npz"):
+        run_walk(seconds=0.2, out=out, progress=False, animate=False, chunk=200)
+
+
 # Issue 5's CI runs: a 6 s walk and a 3-step climb, checked with check-gait. The pipeline
 # tests pass whatever the gait does (a fall or a blow-up is reported, not hidden); the gate
 # tests hold the gait to walking and honest contact, and are expected to fail until the

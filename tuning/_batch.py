@@ -28,24 +28,43 @@ def batch_sharding(n: int, devices=None):
     return NamedSharding(mesh, PartitionSpec("batch"))
 
 
-def evaluate_batch(objective: Objective, space: ParamSpace, z_batch, *, devices=None, shard: bool = True):
+LOOPS = ("auto", "vmap", "map")
+
+
+def evaluate_batch(objective: Objective, space: ParamSpace, z_batch, *, devices=None, shard: bool = True,
+                   loop: str = "auto"):
     """Losses and metrics of a batch of unconstrained vectors `z_batch` (B, n), in one
-    vmapped rollout; sharded over the devices when there are several (and `shard`).
+    compiled call; sharded over the devices when there are several (and `shard`).
+
+    `loop` says how the batch is run: "vmap" (one batched rollout), "map" (`jax.lax.map`:
+    the rollouts one after another, in one compiled loop) or "auto" (the default: "vmap"
+    when the batch is sharded or on an accelerator, "map" on a single CPU device). Under
+    vmap every `lax.cond` of the step (contact passes that settled, the event branch)
+    runs both of its branches for every member, which on one CPU device made the walking
+    rollout 16x slower per member than a single run (`benchmarks/run.py`, section vmap);
+    `lax.map` keeps the skips.
 
     **Returns:** `(losses (B,), {metric: (B,)})` as JAX arrays (sharded like the batch)."""
+    if loop not in LOOPS:
+        raise ValueError(f"loop must be one of {LOOPS}, not {loop!r}")
     z_batch = jnp.asarray(z_batch, float)
     if z_batch.ndim != 2 or z_batch.shape[1] != space.size:
         raise ValueError(f"z_batch must have shape (B, {space.size}), got {z_batch.shape}")
     sharding = batch_sharding(z_batch.shape[0], devices) if shard else None
     if sharding is not None:
         z_batch = jax.device_put(z_batch, sharding)
-    loss, aux = _batched(objective, space, z_batch)
+    if loop == "auto":
+        loop = "vmap" if sharding is not None or jax.default_backend() != "cpu" else "map"
+    loss, aux = _batched(objective, space, z_batch, loop)
     return loss, aux["metrics"]
 
 
 @eqx.filter_jit
-def _batched(objective, space, z_batch):
-    return jax.vmap(lambda z: objective.loss(space.params(z)))(z_batch)
+def _batched(objective, space, z_batch, loop: str):
+    def one(z):
+        return objective.loss(space.params(z))
+
+    return jax.vmap(one)(z_batch) if loop == "vmap" else jax.lax.map(one, z_batch)
 
 
 def sample_unconstrained(space: ParamSpace, n: int, key, spread: float = 1.5):
@@ -58,13 +77,15 @@ def sample_unconstrained(space: ParamSpace, n: int, key, spread: float = 1.5):
     return centre + spread * jax.random.normal(key, (n, space.size))
 
 
-def multi_start(objective: Objective, space: ParamSpace, z_batch, *, keep: int = 1, devices=None, **tune_kwargs):
-    """Evaluate a batch of starts (`evaluate_batch`), then `tune` from the `keep` best.
+def multi_start(objective: Objective, space: ParamSpace, z_batch, *, keep: int = 1, devices=None,
+                loop: str = "auto", **tune_kwargs):
+    """Evaluate a batch of starts (`evaluate_batch`, with its `loop`), then `tune` from the
+    `keep` best.
 
     **Returns:** `(results, losses)`: the `TuneResult`s, best first, and the batch's losses."""
     from ._tune import tune
 
-    losses, _ = evaluate_batch(objective, space, z_batch, devices=devices)
+    losses, _ = evaluate_batch(objective, space, z_batch, devices=devices, loop=loop)
     losses = np.asarray(losses)
     order = np.argsort(np.where(np.isfinite(losses), losses, np.inf))[:keep]
     results = [tune(objective, space, space.params(jnp.asarray(z_batch)[i]), **tune_kwargs) for i in order]

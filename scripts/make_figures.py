@@ -1,0 +1,134 @@
+"""The README's pictures, drawn from outputs the commands write (nothing is simulated here).
+
+    .venv/bin/python scripts/make_figures.py [--walk out/walk] [--tune out/tune_arm] [--out docs/img]
+
+- `walk_stride.png`: side views of the biped at six instants across one stride of a
+  `newtonjax walk` run (its `trajectory.npz` and `metrics.json`), each body's silhouette
+  (its shape projected on the x-z plane), the contact points that carry weight marked;
+- `tune_loss.png`: the loss curve of a `newtonjax tune` run (its `history.json`).
+
+Regenerate them after the outputs change:
+
+    bash scripts/main.sh
+    .venv/bin/newtonjax tune configs/tune_arm.toml --out out/tune_arm
+    .venv/bin/python scripts/make_figures.py
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from scipy.spatial import ConvexHull  # noqa: E402
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+import newtonjax as nj  # noqa: E402
+from newtonjax._animate import _body_color, _quat_matrices, shape_quads  # noqa: E402
+from newtonjax._output import atomic_path  # noqa: E402
+
+
+def _silhouettes(model, pos, quat):
+    """Per body, the x-z outline of its shape at one instant (a convex polygon)."""
+    rot = _quat_matrices(quat)
+    out = []
+    for b, shape in enumerate(model.shapes):
+        pts = shape_quads(shape).reshape(-1, 3) @ rot[b].T + pos[b]
+        xz = pts[:, [0, 2]]
+        out.append(xz[ConvexHull(xz).vertices])
+    return out
+
+
+def walk_stride(run: pathlib.Path, path: pathlib.Path, panels: int = 6):
+    """Six side views across the last whole stride of the run (strike to strike of one foot)."""
+    data = np.load(run / "trajectory.npz")
+    metrics = json.loads((run / "metrics.json").read_text())
+    model = nj.load_model("biped")
+    t, pos, quat = data["t"], data["pos"], data["quat"]
+    left = [ti for ti, side in zip(metrics["heel_strike_times"], metrics["heel_strike_sides"]) if side == "left"]
+    if len(left) >= 2:
+        t0, t1 = left[-2], left[-1]
+        span = f"one stride, left heel strike to left heel strike, t = {t0:.2f} to {t1:.2f} s"
+    else:
+        t0, t1 = t[-1] - 2.5, t[-1]
+        span = f"the last 2.5 s, t = {t0:.2f} to {t1:.2f} s"
+    times = np.linspace(t0, t1, panels)
+    fig, axes = plt.subplots(1, panels, figsize=(2.0 * panels, 3.6), sharey=True, constrained_layout=True)
+    cbody = np.asarray(model.contact_bodies[0])
+    clocal = np.asarray(model.contact_local)
+    for ax, ti in zip(axes, times):
+        k = int(np.argmin(np.abs(t - ti)))
+        for b, poly in enumerate(_silhouettes(model, pos[k], quat[k])):
+            ax.fill(poly[:, 0], poly[:, 1], color=_body_color(model.body_names[b], b), alpha=0.85, lw=0.5,
+                    ec="k")
+        cx = float(pos[k, 0, 0])
+        ax.axhline(0.0, color="0.4", lw=1)
+        # The contact points that carry weight (normal force above 1 N) at this instant.
+        fn = np.linalg.norm(data["contact_force"][k].reshape(len(cbody), -1), axis=-1)
+        rot = _quat_matrices(quat[k])
+        pts = np.einsum("cij,cj->ci", rot[cbody], clocal) + pos[k, cbody]
+        on = fn > 1.0
+        ax.plot(pts[on, 0], pts[on, 2], "^", color="k", ms=4)
+        ax.set(xlim=(cx - 0.7, cx + 0.7), ylim=(-0.05, 1.95), aspect="equal", title=f"t = {t[k]:.2f} s")
+        ax.tick_params(labelsize=7)
+        ax.set_xlabel("x (m)", fontsize=8)
+    axes[0].set_ylabel("z (m)", fontsize=8)
+    fig.suptitle(f"newtonjax walk: {span}; {metrics['distance']:.2f} m in {metrics['sim_time']:.0f} s, "
+                 f"step {metrics['step_length']:.2f} m, {'fell' if metrics['fell'] else 'no fall'}", fontsize=9)
+    with atomic_path(path, force=True) as tmp:
+        fig.savefig(tmp, dpi=90, format="png")
+    plt.close(fig)
+    return path
+
+
+def tune_loss(run: pathlib.Path, path: pathlib.Path):
+    """The loss at each accepted point of a tuning run (a rejected trial step keeps the
+    point, and is counted in the title)."""
+    entries = json.loads((run / "history.json").read_text())["iterations"]
+    ok = [e for e in entries if e.get("accepted", True) and e.get("loss") is not None]
+    rejected = len(entries) - len(ok)
+    summary = json.loads((run / "summary.json").read_text()) if (run / "summary.json").exists() else {}
+    fig, ax = plt.subplots(figsize=(6, 3.4), constrained_layout=True)
+    ax.semilogy([e["iteration"] for e in ok], [e["loss"] for e in ok], "o-", ms=4)
+    for e, where, ha in ((ok[0], (8, -4), "left"), (ok[-1], (-4, 10), "right")):
+        shown = ", ".join(f"{k} {v:.3g}" for k, v in e["params"].items())
+        ax.annotate(shown, (e["iteration"], e["loss"]), textcoords="offset points", xytext=where, fontsize=7,
+                    ha=ha)
+    ax.set(xlabel="iteration", ylabel="loss")
+    ax.set_title(f"newtonjax tune {run.name} ({summary.get('solver', '')}): {len(ok)} accepted points, "
+                 f"{rejected} rejected trial steps", fontsize=9)
+    ax.grid(True, which="both", alpha=0.3)
+    with atomic_path(path, force=True) as tmp:
+        fig.savefig(tmp, dpi=90, format="png")
+    plt.close(fig)
+    return path
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--walk", default="out/walk", help="a `newtonjax walk` output folder")
+    ap.add_argument("--tune", default="out/tune_arm", help="a `newtonjax tune` output folder")
+    ap.add_argument("--out", default="docs/img", help="where the pictures go")
+    args = ap.parse_args(argv)
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    for label, folder, fn, name in (("walk", args.walk, walk_stride, "walk_stride.png"),
+                                    ("tune", args.tune, tune_loss, "tune_loss.png")):
+        folder = pathlib.Path(folder)
+        if not folder.is_dir():
+            print(f"make_figures: skipping {name}: no {label} output in {folder}", file=sys.stderr)
+            continue
+        print(f"wrote {fn(folder, out / name)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
