@@ -244,7 +244,11 @@ def explain(model: Model, traj, status: RolloutStatus | None = None, *, equation
     names_eq = tuple(r[1] for r in involved if r[0] == "equation")
     joints = tuple(dict.fromkeys(r[1] for r in involved if r[0] == "joint"))
     detail = "; ".join(f"{kind} '{n}' {r:.3g}" for kind, n, r, _ in involved[:8]) or (
-        "none above the limit at the re-assembled instant (pass the rollout's initial state as `state`)")
+        "none above the limit at the re-assembled instant (pass the rollout's initial state as `state`)"
+        if state is None else
+        "none above the limit at the re-assembled instant, so the residual arose in a part of the step "
+        "that the re-assembly does not repeat (an impact's impulse solve, or a contact pass with held "
+        "contacts)")
     return Fault("residual", k, time, "solver residual", value, residual_limit, joints=joints, equations=names_eq,
                  message=f"conflicting equations in step {k} (t = {float(t[k - 1]):.4f} s): solver residual "
                          f"{value:.3g} (limit {residual_limit:g}); the active equations cannot all hold, "
