@@ -78,7 +78,6 @@ import newtonjax as nj  # noqa: E402
 DT = 1e-3
 SECTIONS = ("scenes", "walking", "grad", "vmap")
 BATCHES = (1, 16, 64)
-VMAP_LOOPS = [("vmap", "map")]  # set by --vmap-loops
 TARGETS = {
     "walking_20s_wall_s": ("20 s of walking in under 2 s wall after compile", 2.0),
     "walking_compile_s": ("walking compile under 15 s", 15.0),
@@ -103,6 +102,7 @@ class Config:
     vmap_steps: int
     sections: tuple
     mjx: bool
+    vmap_loops: tuple = ("vmap", "map")  # how section vmap runs newtonjax's batches
 
 
 def make_config(args) -> Config:
@@ -118,6 +118,10 @@ def make_config(args) -> Config:
                      20.0, 20.0, 1000, 5.0, 5.0, 1000, SECTIONS, True)
     if args.repeats:
         cfg = dataclasses.replace(cfg, repeats=max(2, args.repeats))
+    loops = tuple(x.strip() for x in args.vmap_loops.split(",") if x.strip())
+    if not loops or any(x not in ("vmap", "map") for x in loops):
+        raise SystemExit(f"--vmap-loops: choose from vmap, map (comma-separated), not {args.vmap_loops!r}")
+    cfg = dataclasses.replace(cfg, vmap_loops=loops)
     if args.only:
         only = tuple(s.strip() for s in args.only.split(",") if s.strip())
         bad = [s for s in only if s not in SECTIONS]
@@ -453,8 +457,6 @@ def run_grad(cfg, mjx, results, walk):
         m, _, qvel = mujoco_model(spec)
         m.opt.iterations = 1  # reverse mode needs MJX's single-iteration solver (no while loop)
         mx = mjx.put_model(m)
-        roll = mjx_rollout_fn(mjx, mx, pn)
-
         d0 = mjx.make_data(mx)
 
         def mjx_height(qv):
@@ -500,8 +502,6 @@ def run_vmap(cfg, mjx, results, walk):
     model, prog, params, state = walk
     n = cfg.vmap_steps
     rows = results["vmap"] = {}
-    loops = VMAP_LOOPS[0]
-
     def one(p):
         return prog.rollout(state, n, DT, p)[0].bodies.pos
 
@@ -511,7 +511,7 @@ def run_vmap(cfg, mjx, results, walk):
         batch = dataclasses.replace(batch, step_length=sl)
         # vmap runs both branches of every lax.cond of the step for every member; lax.map
         # (what tuning.evaluate_batch uses on one CPU device) runs the members in turn.
-        for loop in loops:
+        for loop in cfg.vmap_loops:
             fn = jax.jit(jax.vmap(one)) if loop == "vmap" else jax.jit(lambda bt: jax.lax.map(one, bt))
             log(f"vmap: walking, batch {b}, {n} steps, {loop}")
             s = common.interleave({"w": common.Case(common.timed_call(lambda fn=fn, batch=batch: fn(batch)), n * b)},
@@ -686,10 +686,6 @@ def main(argv=None):
     ap.add_argument("--json", help="results JSON (default benchmarks/results.json; --smoke: none)")
     ap.add_argument("--md", help="markdown table (default benchmarks/results.md; --smoke: none)")
     args = ap.parse_args(argv)
-    loops = tuple(x.strip() for x in args.vmap_loops.split(",") if x.strip())
-    if not loops or any(x not in ("vmap", "map") for x in loops):
-        raise SystemExit(f"--vmap-loops: choose from vmap, map (comma-separated), not {args.vmap_loops!r}")
-    VMAP_LOOPS[0] = loops
     cfg = make_config(args)
     if args.scenes:
         names = [s.strip() for s in args.scenes.split(",") if s.strip()]

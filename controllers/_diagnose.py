@@ -12,9 +12,6 @@ the time, instead of being least-squared away.
 
 from __future__ import annotations
 
-import dataclasses
-import re
-
 import jax
 import numpy as np
 
@@ -69,15 +66,5 @@ def explain_rollout(program, state, traj, params=None, *, dt=None, pushes=(), st
     template = None
     if code == RESIDUAL and k > 0:
         template = instant_state(program, replay(program, state, k - 1, dt, params, pushes), params)
-    fault = core.explain(model, traj, status, equations=program.equations, state=template, params=params,
-                         dt=dt, **limits)
-    if start_step and fault is not None:
-        fault = _shifted(fault, start_step)
-    return fault
-
-
-def _shifted(fault: Fault, start: int) -> Fault:
-    """The fault of a chunk whose record 0 is step `start`, with whole-rollout step numbers."""
-    step = fault.step + start
-    message = re.sub(r"step \d+", f"step {step}", fault.message, count=1)
-    return dataclasses.replace(fault, step=step, message=message)
+    return core.explain(model, traj, status, equations=program.equations, state=template, params=params,
+                        dt=dt, first_step=start_step, **limits)

@@ -416,7 +416,7 @@ def rollout_chunks(program, params, n_steps: int, dt: float, *, pushes: tuple = 
         first = 0 if not trajs else 1
         if not trajs:
             e0 = float(np.asarray(rec.energy[0]))
-            energy_limit = e0 + core_diagnose.ENERGY_GROWTH * float(core_diagnose.energy_scale(program.model, e0))
+            energy_limit = float(core_diagnose.energy_limit(program.model, e0))
         bad = _first_bad(rec, constraint_limit, energy_limit)
         if bad is not None:
             err = _divergence(program.model, rec, bad, done, dt, st, constraint_limit, energy_limit)

@@ -70,6 +70,11 @@ def energy_scale(model: Model, energy0) -> Float[Array, ""]:
     return jnp.abs(energy0) + mass * jnp.linalg.norm(model.gravity) + mass
 
 
+def energy_limit(model: Model, energy0, growth: float = ENERGY_GROWTH):
+    """The energy above which a rollout has exploded: E(0) + `growth` x `energy_scale` (J)."""
+    return energy0 + growth * energy_scale(model, energy0)
+
+
 @eqx.filter_jit
 def rollout_status(model: Model, traj, *, energy_growth: float = ENERGY_GROWTH,
                    constraint_limit: float = CONSTRAINT_LIMIT,
@@ -91,11 +96,10 @@ def rollout_status(model: Model, traj, *, energy_growth: float = ENERGY_GROWTH,
         finite = finite & jnp.all(jnp.isfinite(a.reshape(a.shape[0], -1)), axis=1)
     e = traj.energy
     growth = e - e[0]
-    scale = energy_scale(model, e[0])
     err, res = traj.constraint_error, traj.residual
     # The fault of each record, by priority; NaN in a measure counts as a fault of it.
     checks = [(~finite, jnp.zeros_like(e), NON_FINITE),
-              (~(growth <= lim(energy_growth) * scale), growth, ENERGY),
+              (~(e <= energy_limit(model, e[0], lim(energy_growth))), growth, ENERGY),
               (~(err <= lim(constraint_limit)), err, CONSTRAINT),
               (~(res <= lim(residual_limit)), res, RESIDUAL)]
     code = jnp.zeros(e.shape, jnp.int32)
@@ -168,7 +172,8 @@ def _kinetic_per_body(model: Model, traj, k) -> np.ndarray:
 
 def explain(model: Model, traj, status: RolloutStatus | None = None, *, equations: Equations | None = None,
             state: State | None = None, params=None, dt=None, energy_growth: float = ENERGY_GROWTH,
-            constraint_limit: float = CONSTRAINT_LIMIT, residual_limit: float = RESIDUAL_LIMIT) -> Fault | None:
+            constraint_limit: float = CONSTRAINT_LIMIT, residual_limit: float = RESIDUAL_LIMIT,
+            first_step: int = 0) -> Fault | None:
     """Explain a rollout's first fault with names (outside jit).
 
     **Arguments:**
@@ -181,6 +186,8 @@ def explain(model: Model, traj, status: RolloutStatus | None = None, *, equation
       and contact modes of the record before the fault (exact for physics alone and for
       equations that stay switched as they were; default `init_state(model, equations)`).
     - `dt`: the step (s); by default from the record times.
+    - `first_step`: the step number of `traj`'s record 0, when `traj` is a window (a chunk)
+      of a longer rollout: the fault's `step` and message count from the rollout's start.
 
     **Returns:** a `Fault`, or None when the rollout is healthy.
     """
@@ -192,7 +199,8 @@ def explain(model: Model, traj, status: RolloutStatus | None = None, *, equation
         return None
     t = np.asarray(traj.t)
     time = float(t[k])
-    where = f"at step {k} (t = {time:.4f} s)"
+    step = k + first_step
+    where = f"at step {step} (t = {time:.4f} s)"
     names = model.body_names
     if code == NON_FINITE:
         bad, what = [], []
@@ -204,17 +212,18 @@ def explain(model: Model, traj, status: RolloutStatus | None = None, *, equation
                 what.append(f"{names[b]} {label}")
         before = f"; the step before: energy {float(np.asarray(traj.energy)[k - 1]):.4g} J, solver residual " \
                  f"{float(np.asarray(traj.residual)[k - 1]):.3g}" if k > 0 else ""
-        return Fault("non-finite", k, time, "state", float("nan"), float("nan"), tuple(bad),
+        return Fault("non-finite", step, time, "state", float("nan"), float("nan"), tuple(bad),
                      message=f"the simulation diverged {where}: non-finite {', '.join(what[:8])}"
                              f"{' ...' if len(what) > 8 else ''}{before}")
     if code == ENERGY:
         e = np.asarray(traj.energy)
         scale = float(energy_scale(model, e[0]))
+        limit = float(energy_limit(model, e[0], energy_growth))
         gain = _kinetic_per_body(model, traj, k) - _kinetic_per_body(model, traj, 0)
         order = [int(b) for b in np.argsort(-gain) if gain[b] > 0.1 * max(gain.max(), 1e-300)][:4]
         bodies = tuple(names[b] for b in order)
         detail = ", ".join(f"{names[b]} +{gain[b]:.3g} J" for b in order)
-        return Fault("energy", k, time, "energy", float(e[k]), e[0] + energy_growth * scale, bodies,
+        return Fault("energy", step, time, "energy", float(e[k]), limit, bodies,
                      message=f"the simulation diverged {where}: exploding energy, {e[k]:.4g} J from {e[0]:.4g} J "
                              f"(limit E(0) + {energy_growth:g} x {scale:.4g} J); kinetic energy gained by "
                              f"{detail or 'no body'}")
@@ -230,7 +239,7 @@ def explain(model: Model, traj, status: RolloutStatus | None = None, *, equation
             detail = f"; joint '{model.joint_names[j]}' ({pair[0]} - {pair[1]}) is off by {errs[j]:.3g}"
         elif not np.isfinite(value):
             detail = " (a controller flagged the step as blown up: a body too fast or a joint apart)"
-        return Fault("constraint", k, time, "constraint error", value, constraint_limit, bodies, joints,
+        return Fault("constraint", step, time, "constraint error", value, constraint_limit, bodies, joints,
                      message=f"the simulation diverged {where}: joint constraint error {value:.3g} "
                              f"(limit {constraint_limit:g}){detail}")
     # RESIDUAL: re-assemble the instant the step started from and split the residual.
@@ -249,8 +258,8 @@ def explain(model: Model, traj, status: RolloutStatus | None = None, *, equation
         "none above the limit at the re-assembled instant, so the residual arose in a part of the step "
         "that the re-assembly does not repeat (an impact's impulse solve, or a contact pass with held "
         "contacts)")
-    return Fault("residual", k, time, "solver residual", value, residual_limit, joints=joints, equations=names_eq,
-                 message=f"conflicting equations in step {k} (t = {float(t[k - 1]):.4f} s): solver residual "
+    return Fault("residual", step, time, "solver residual", value, residual_limit, joints=joints, equations=names_eq,
+                 message=f"conflicting equations in step {step} (t = {float(t[k - 1]):.4f} s): solver residual "
                          f"{value:.3g} (limit {residual_limit:g}); the active equations cannot all hold, "
                          f"residual per equation: {detail}. Remove one of them, or make it loose")
 

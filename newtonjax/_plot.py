@@ -9,6 +9,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ._model import Model  # noqa: E402
+from ._output import atomic_path  # noqa: E402
 from ._step import Trajectory  # noqa: E402
 
 
@@ -65,8 +66,6 @@ def plot_trajectory(model: Model, traj: Trajectory, path=None, title: str | None
             ax[2, 1].legend(fontsize=7, loc="upper right")
     fig.suptitle(title or model.name)
     if path is not None:
-        from ._output import atomic_path
-
         try:
             with atomic_path(path, force) as tmp:
                 fig.savefig(tmp, dpi=110, format="png")

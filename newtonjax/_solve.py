@@ -65,8 +65,13 @@ class Prepared(eqx.Module):
 
     def map_rows(self, A, b):
         """Rows `A x = b` over all unknowns as rows over y."""
-        n_acc = self.P.shape[0]
-        return (A[:, :n_acc] @ self.P + A[:, n_acc:]) * self.keep, b - A @ self.x0
+        return _over_y(A, self.P, self.keep), b - A @ self.x0
+
+
+def _over_y(A, P, keep):
+    """The columns of rows over x = (acc, z) as columns over y: acc = P z + p0, z = keep y + s."""
+    n_acc = P.shape[0]
+    return (A[:, :n_acc] @ P + A[:, n_acc:]) * keep
 
 
 def _apply_inv_mass(model: Model, inv_inertia_world, Y):
@@ -80,20 +85,17 @@ def _apply_inv_mass(model: Model, inv_inertia_world, Y):
 
 def prepare(model: Model, equations: Equations, system: System) -> Prepared:
     """Eliminate the accelerations and build what every solve of this instant shares."""
-    nb = model.n_bodies
-    n_acc = 6 * nb
     inv_i = system.inst.kin.inv_inertia_world
     P = _apply_inv_mass(model, inv_i, system.wrench_map)
     p0 = _apply_inv_mass(model, inv_i, system.bias)
     keep = (~system.pinned).astype(P.dtype)
     s = system.pinned_value
     x0 = jnp.concatenate([P @ s + p0, s])
-    Ay = (system.A[:, :n_acc] @ P + system.A[:, n_acc:]) * keep
-    by = system.b - system.A @ x0
+    Ay, by = _over_y(system.A, P, keep), system.b - system.A @ x0
     D = system.active.astype(P.dtype)
     H = g = None
     if system.L.shape[0]:
-        Ly = (system.L[:, :n_acc] @ P + system.L[:, n_acc:]) * keep
+        Ly = _over_y(system.L, P, keep)
         r0 = system.L @ x0 - system.t
         WLy = system.w[:, None] * Ly
         H = Ly.T @ WLy
