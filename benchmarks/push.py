@@ -45,11 +45,19 @@ def trial(force: float, direction: str, at: float, duration: float, seconds: flo
         _, _, m = run_walk(seconds=seconds, pushes=[push] if force > 0 else [], progress=False, animate=False,
                            report=False)
         fell, diverged, why = bool(m["fell"]), False, m.get("fall_reason")
-        t_fall = m.get("time_to_fall")
+        t_fall, div_at = m.get("time_to_fall"), None
     except DivergenceError as e:
-        fell, diverged, why, t_fall = True, True, str(e), e.time
+        # A figure that fell first, then blew up lying there (only its feet have contact
+        # points, so the rest sinks through the floor), is reported as the fall it was.
+        m = getattr(e, "metrics", None) or {}
+        fell, diverged, div_at = True, True, e.time
+        if m.get("fell") and m.get("time_to_fall") is not None and m["time_to_fall"] <= e.time:
+            t_fall = m["time_to_fall"]
+            why = f"{m.get('fall_reason') or 'fell'}; later, on the ground: {e}"
+        else:
+            t_fall, why = e.time, str(e)
     row = dict(force=force, survived=not fell, fell=fell, diverged=diverged, time_to_fall=t_fall, reason=why,
-               wall_s=time.perf_counter() - t0)
+               diverged_at=div_at, wall_s=time.perf_counter() - t0)
     log(f"  {direction} {force:7.1f} N: {'survived' if not fell else 'FELL'}"
         + (f" at t = {t_fall:.2f} s ({why})" if fell else "") + f"  [{row['wall_s']:.0f} s]")
     return row

@@ -552,7 +552,9 @@ def run_walk(seconds: float = 20.0, params=None, out=None, pushes: Sequence = ()
     Raises `DivergenceError` if the simulation blows up (non-finite numbers, or a joint
     constraint error above `EXPLODING_CONSTRAINT_ERROR`), after writing the outputs of the
     steps before it (`metrics.json` then has `diverged: true` and the message in
-    `divergence`); `ParamsError` / `ValueError` for bad arguments.
+    `divergence`; the error's `metrics` holds the same dict, so a caller can tell a
+    figure that fell and then blew up on the ground from one that blew up standing);
+    `ParamsError` / `ValueError` for bad arguments.
     """
     from tuning.metrics import gait_metrics
 
@@ -614,6 +616,7 @@ def run_walk(seconds: float = 20.0, params=None, out=None, pushes: Sequence = ()
     elif fault_path is not None and fault_path.exists():  # a stale one from an earlier run (--force)
         fault_path.unlink()
     if diverged is not None:
+        diverged.metrics = metrics  # what happened before it (a fall first?), for callers like benchmarks/push.py
         if out is not None:
             diverged.args = (f"{diverged.args[0]} (the outputs up to it are in {out}; the state before and at "
                              f"the fault in {fault_path})",)

@@ -117,3 +117,28 @@ def test_targets_and_markdown_from_results(run):
     assert "**--quick run**" in text
     assert "| passive tree within 5x of MuJoCo C per step (mj_step loop) | 6 | no |" in text
     assert "| tree9 | 9 | 0 | 10 | mjx (CPU) | 9 | 50 [40, 60] | 20,000 | 0.5x [0.4, 0.6] |" in text
+
+
+def test_push_trial_reports_a_fall_before_a_blow_up_as_the_fall(monkeypatch):
+    # A pushed figure that falls, then blows up lying on the ground, failed by falling: the
+    # trial says so with the fall's time, and keeps the divergence's time and message.
+    push = _load("bench_push", ROOT / "benchmarks" / "push.py")
+    from newtonjax._run import DivergenceError
+
+    def fake(metrics, at):
+        def run_walk(**kw):
+            e = DivergenceError("the simulation diverged at step 7295", step=7295, time=at)
+            e.metrics = metrics
+            raise e
+        return run_walk
+
+    fell_first = {"fell": True, "time_to_fall": 5.872, "fall_reason": "torso below 0.7 m"}
+    monkeypatch.setattr(push, "run_walk", fake(fell_first, 7.295))
+    row = push.trial(400.0, "forward", 5.0, 0.2, 12.0, log=lambda *a: None)
+    assert row["fell"] and row["diverged"] and not row["survived"]
+    assert row["time_to_fall"] == 5.872 and row["diverged_at"] == 7.295
+    assert row["reason"].startswith("torso below 0.7 m") and "diverged at step 7295" in row["reason"]
+    # Blown up while still standing: the divergence is the failure.
+    monkeypatch.setattr(push, "run_walk", fake({"fell": False, "time_to_fall": None}, 6.1))
+    row = push.trial(400.0, "forward", 5.0, 0.2, 12.0, log=lambda *a: None)
+    assert row["time_to_fall"] == 6.1 and row["reason"] == "the simulation diverged at step 7295"

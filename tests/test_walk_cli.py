@@ -346,6 +346,7 @@ def test_a_walk_that_blows_up_stops_and_keeps_its_outputs(tmp_path):
     assert "fault.npz" in str(e)
     m = json.loads((out / "metrics.json").read_text())
     assert m["diverged"] is True and m["divergence"].startswith(str(e).split(" (the outputs")[0])
+    assert e.metrics["diverged"] is True and e.metrics["n_steps"] == m["n_steps"]  # the error carries them too
     data = np.load(out / "trajectory.npz")
     assert data["t"].shape == (e.step,)  # the records before the bad one
     fault = np.load(out / "fault.npz")
