@@ -201,7 +201,9 @@ class QuinticEquation(Equation):
     """`move_to_target`: the point's acceleration follows a quintic from its position and
     velocity when the equation is switched on (`t0`) to `target` (with `target_vel`) in
     `duration`, plus a critically damped correction of horizon `tracking` toward the path
-    (so the point does not drift from it). After `duration` it holds the target.
+    (so the point does not drift from it). After `duration` it holds the target. With
+    `delay` d > 0 the horizontal components follow their quintic over the last (1 - d) of
+    `duration` (the vertical one over all of it).
 
     With `clear` boxes ((center, size) pairs, world, axis-aligned), the vertical path is
     lifted by `lift * b(s)`, b = 64 s^3 (1-s)^3, the least lift keeping the point
@@ -226,7 +228,7 @@ class QuinticEquation(Equation):
         def scalar(v):  # strongly typed, so a state restarted from a rollout's end does not retrace
             return jnp.asarray(v, jnp.float64)
         return {"target": z3, "target_vel": z3, "duration": scalar(0.5), "tracking": scalar(0.03),
-                "t0": scalar(0.0), "p0": z3, "v0": z3, "lift": scalar(0.0)}
+                "t0": scalar(0.0), "p0": z3, "v0": z3, "lift": scalar(0.0), "delay": scalar(0.0)}
 
     def check(self, model, layout):
         if not isinstance(self.point, (Point, COM)):
@@ -234,12 +236,19 @@ class QuinticEquation(Equation):
         self.point.check(model, layout)
 
     def _path(self, data, s):
-        c = quintic_coefficients(data["p0"], data["v0"], jnp.zeros(3), data["target"], data["target_vel"],
-                                 jnp.zeros(3), data["duration"])
-        pos, vel, acc = quintic_eval(c, s, data["duration"])
-        b, db, ddb = _bump(s)
-        e = jnp.zeros(3).at[self.up].set(1.0)
         T = data["duration"]
+        c = quintic_coefficients(data["p0"], data["v0"], jnp.zeros(3), data["target"], data["target_vel"],
+                                 jnp.zeros(3), T)
+        pos, vel, acc = quintic_eval(c, s, T)
+        # The horizontal quintic starts `delay` of the way in (the point rises first).
+        d = data["delay"]
+        Th = T * (1.0 - d)
+        ch = quintic_coefficients(data["p0"], data["v0"], jnp.zeros(3), data["target"], data["target_vel"],
+                                  jnp.zeros(3), Th)
+        pos_h, vel_h, acc_h = quintic_eval(ch, jnp.clip((s - d) / (1.0 - d), 0.0, 1.0), Th)
+        e = jnp.zeros(3).at[self.up].set(1.0)
+        pos, vel, acc = (jnp.where(e > 0, a, b) for a, b in ((pos, pos_h), (vel, vel_h), (acc, acc_h)))
+        b, db, ddb = _bump(s)
         return pos + data["lift"] * b * e, vel + data["lift"] * db / T * e, acc + data["lift"] * ddb / T**2 * e
 
     def start(self, inst, data):
@@ -290,7 +299,9 @@ def move_to_target(name: str, point: Quantity, *, clear=(), margin: float = 0.03
 
     Data set when it is switched on: `target` (3,), `target_vel` (3,), `duration` (s),
     `tracking` (s, the horizon of the correction toward the path), `lift` (m, a vertical
-    lift of the path's middle; chosen for you with `clear`). `clear`: boxes as
+    lift of the path's middle; chosen for you with `clear`), `delay` (the fraction of
+    `duration` the point rises before it moves horizontally: a foot lifting clear of a
+    riser its toe stands against; 0 by default). `clear`: boxes as
     `(center, size)` pairs (or `TerrainSpec` boxes) the path must pass above.
     `target_fn(inst)`: re-plan the target every step instead (see `QuinticEquation`).
     """

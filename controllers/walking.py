@@ -18,6 +18,14 @@ The procedures (each a named equation; which foot they talk about is the role bi
 - SWING-FOOT-ORIENTATION: the swing foot level, toe up by the strike angle near the end.
 - SWING-TOE-ANGLE, STANCE-TOE-ANGLE: toes flat. STANCE-KNEE-ANGLE: a slightly bent knee.
 
+Climbing (`walking_controller(model, climb=True)`, `climbing_program`, `ClimbParams`):
+the same machine, with the swing heel rising for `lift_first` of the swing before it moves
+forward (the rear toe stands against the next riser), the COM carried in double support
+along the line from the rear support point to the front one (its sideways target follows
+its forward progress, so it stays inside the support polygon), and the step's rise split:
+`rise_in_double` of it in double support, the rest on the front leg after lift-off, its
+height target ramped over `rise_time`.
+
 How the equations hold: all of them are *loose* (weighted terms of Q, the paper's
 Discussion), and the stance foot's contacts may be held by the controller (`hold_contacts`,
 `newtonjax._contact.HOLD`): a point that would pull while the rest of its foot pushes
@@ -101,8 +109,13 @@ def _heel(model: Model, side: str):
     return tuple(float(v) for v in pts.mean(0))
 
 
-def walking_controller(model: Model) -> A.Controller:
-    """The walking algorithm as a `Controller` (build it, run with `WalkParams`)."""
+def walking_controller(model: Model, *, climb: bool = False) -> A.Controller:
+    """The walking algorithm as a `Controller` (build it, run with `WalkParams`).
+
+    `climb=True` builds the stair-climbing variant (run it with `ClimbParams`): in double
+    support the COM moves along the line from the rear support point to the front one,
+    its sideways target and its height following its progress along that line, so it
+    stays inside the support polygon and rises as it comes over the higher foot."""
     torso = model.body_index("torso")
     heels = {s: _heel(model, s) for s in SIDES}
     com = COM()
@@ -129,9 +142,21 @@ def walking_controller(model: Model) -> A.Controller:
             return balance(inst, support_point(inst, r.stance))
         return loose(LinearEquation("balance-single", ((1.0, Components(com, (0, 1))),), rhs), 3.0)
 
+    def progress_along(inst, r):
+        # How far the COM has come (along x) from the rear support point to the front one.
+        rear, front = support_point(inst, r.stance), support_point(inst, r.swing)
+        span = front[0] - rear[0]
+        u = (com.value(inst)[0] - rear[0]) / jnp.where(jnp.abs(span) > 1e-3, span, 1e-3)
+        return jnp.clip(u, 0.0, 1.0), rear, front
+
     def double(r):  # in double support it moves over the foot that just landed
         def rhs(inst):
-            return balance(inst, support_point(inst, r.swing))
+            if not climb:
+                return balance(inst, support_point(inst, r.swing))
+            u, rear, front = progress_along(inst, r)
+            # forward to the front support; sideways no further than the progress allows
+            y = rear[1] + jnp.clip(u + inst.params.lateral_lead, 0.0, 1.0) * (front[1] - rear[1])
+            return balance(inst, jnp.stack([front[0], y]))
         return loose(LinearEquation("balance-double", ((1.0, Components(com, (0, 1))),), rhs), 3.0)
 
     ground = _Ground(model)
@@ -168,11 +193,35 @@ def walking_controller(model: Model) -> A.Controller:
                 zr, zf = rear.value(inst), front.value(inst)
                 if role == "stance":
                     base = zr[2]
+                elif climb:
+                    base = zr[2] + p.rise_in_double * progress_along(inst, r)[0] * (zf[2] - zr[2])
                 else:
                     span = zf[0] - zr[0]
                     u = jnp.clip((c[0] - zr[0]) / jnp.where(jnp.abs(span) > 1e-3, span, 1e-3), 0.0, 1.0)
                     base = zr[2] + u * (zf[2] - zr[2])
                 return jnp.atleast_1d(-(2 / tau) * v[2] - (c[2] - base - (h0 - p.height_drop)) / tau**2)
+
+            def ramped(inst, data):
+                # Climbing, single support: the rest of the step's rise is made on the
+                # stance leg, the target moving from where the COM was at lift-off
+                # (`offset` from the stance height) to the stance height by a smooth step
+                # over `rise_time`, its velocity and acceleration fed forward.
+                p = inst.params
+                tau = -p.height_horizon / np.log(0.01)
+                c, v = com.value(inst), com.rate(inst)
+                T = jnp.maximum(p.rise_time, 1e-3)
+                s = jnp.clip((inst.t - data["t0"][0]) / T, 0.0, 1.0)
+                act = (s > 0.0) & (s < 1.0)
+                g = 1 - s**3 * (10 - 15 * s + 6 * s**2)
+                dg = -30 * s**2 * (1 - s) ** 2 / T
+                ddg = -60 * s * (1 - s) * (1 - 2 * s) / T**2
+                off = data["offset"][0]
+                z_ref = rear.value(inst)[2] + h0 - p.height_drop + off * g
+                dz, ddz = jnp.where(act, off * dg, 0.0), jnp.where(act, off * ddg, 0.0)
+                return jnp.atleast_1d(ddz - (2 / tau) * (v[2] - dz) - (c[2] - z_ref) / tau**2)
+
+            if climb and role == "stance":
+                return loose(_RampedHeight(f"com-height-{role}", ((1.0, Components(com, (2,))),), ramped), 10.0)
             return loose(LinearEquation(f"com-height-{role}", ((1.0, Components(com, (2,))),), rhs), 10.0)
         return eq
 
@@ -222,17 +271,26 @@ def walking_controller(model: Model) -> A.Controller:
     torques = [A.add_quadratic(f"torque:{j}", weight=P(lambda p: p.w_torque)) for j in model.joint_names]
     torques.append(A.add_quadratic("contact-forces", weight=P(lambda p: p.w_force)))
     torques.append(A.add_quadratic("accelerations", weight=P(lambda p: p.w_accel)))
+    if climb:  # the height ramps from where the COM is at lift-off
+        def lift_offset(c):
+            sole = Point(f"{c.roles.stance}_foot", heels[c.roles.stance]).value(c.inst)[2]
+            return jnp.atleast_1d(com.value(c.inst)[2] - sole - (h0 - c.params.height_drop))
+        rise_eq = A.add_equation("com-height-stance", weight=P(lambda p: p.w_height),
+                                 t0=lambda c: jnp.atleast_1d(c.inst.t), offset=lift_offset)
+    else:
+        rise_eq = height_eq
     swing_start = [
         A.hold_contacts("{stance}_foot", "{stance}_toe"),
         A.lift_contacts("{swing}_foot", "{swing}_toe"),
         A.add_equation("swing-heel", duration=P(lambda p: p.time_in_air), lift=P(lambda p: p.swing_height),
                        target_vel=P(lambda p: jnp.array([0.0, 0.0, -p.strike_speed])),
-                       tracking=P(lambda p: p.heel_tracking), weight=P(lambda p: p.w_heel)),
+                       tracking=P(lambda p: p.heel_tracking), weight=P(lambda p: p.w_heel),
+                       **({"delay": P(lambda p: p.lift_first)} if climb else {})),
         A.add_equation("swing-foot", target=P(lambda p: _pitch_quat(-p.strike_pitch)), horizon=P(lambda p: p.foot_horizon),
                        weight=P(lambda p: p.w_foot)),
         A.add_equation("swing-toe", target=jnp.zeros(1), horizon=P(lambda p: p.toe_horizon), weight=P(lambda p: p.w_toe)),
         A.remove_equation("balance-double", "swing-heel-down", "com-height-swing"),
-        height_eq,
+        rise_eq,
         A.add_equation("balance-single", weight=P(lambda p: p.w_balance)),
         A.add_equation("stance-foot", target=jnp.array([1.0, 0.0, 0.0, 0.0]), horizon=P(lambda p: p.foot_horizon),
                        weight=P(lambda p: p.w_foot)),
@@ -297,6 +355,18 @@ def walking_controller(model: Model) -> A.Controller:
     return ctl
 
 
+class _RampedHeight(LinearEquation):
+    """A `LinearEquation` whose `rhs(inst, data)` also reads its slot data: the time it
+    was switched on (`t0`) and an `offset` (both set by the transition)."""
+
+    def init_data(self, model, layout):
+        return {"value": jnp.zeros(self.n_rows(model, layout)), "t0": jnp.zeros(1), "offset": jnp.zeros(1)}
+
+    def build(self, inst, data):
+        J, b = self.terms[0][1].accel(inst)
+        return J, jnp.broadcast_to(jnp.asarray(self.rhs(inst, data), float), b.shape) - b
+
+
 class _Ground:
     """The terrain's height and footholds, from the model's planes and boxes (static)."""
 
@@ -339,10 +409,11 @@ def walking_program(model: Model):
 
 
 class ClimbParams(WalkParams):
-    """The climbing algorithm's numbers: a step of one tread (the foothold snaps to the
-    tread's start), a higher, slower swing whose path clears the step edges, the torso
-    loosely upright (it may sway), the COM carried over the support foot and up to its
-    height."""
+    """The climbing algorithm's numbers (run `climbing_program` with them): a step of one
+    tread (the foothold snaps to the tread's start), a higher, slower swing whose heel
+    rises before it moves forward and whose path clears the step edges, the torso loosely
+    upright (it may sway), the COM carried along the line to the front support and up, part
+    of the rise in double support and the rest on the front leg."""
 
     time_in_air: float = 0.9
     step_length: float = 0.3
@@ -351,15 +422,21 @@ class ClimbParams(WalkParams):
     w_torso: float = 30.0
     height_drop: float = 0.14
     support_x: float = -0.02
+    balance_kp: float = 3.0
+    balance_kv: float = 3.5
     height_horizon: float = 0.8
     max_double: float = 4.0
+    lift_first: float = 0.3  # the swing heel rises this fraction of the swing before it moves forward
+    rise_in_double: float = 0.3  # fraction of a step's rise made in double support (the rest on the front leg)
+    rise_time: float = 0.8  # ... the rest over this time from lift-off (s)
+    lateral_lead: float = 0.0  # in double support the sideways target leads the forward progress by this fraction
 
 
 def climbing_program(model: Model):
     """The stair-climbing algorithm: the walking machines with the terrain-aware
     procedures (footholds on treads, swing paths clearing the edges, COM height over the
     support foot); run it with `ClimbParams`."""
-    return walking_controller(model).build()
+    return walking_controller(model, climb=True).build()
 
 
 __all__ = ["ClimbParams", "WalkParams", "climbing_program", "walking_controller", "walking_program"]

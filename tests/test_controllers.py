@@ -226,6 +226,30 @@ def test_quintic_path_with_lift_keeps_boundary_conditions_and_clears_box():
         np.testing.assert_allclose(acc, 0.0, atol=1e-6)
 
 
+def test_quintic_delay_holds_the_horizontal_start_then_reaches_the_target():
+    # `delay` d: the vertical follows the plain quintic over the whole duration; the
+    # horizontal stays at the start for the first d of it, then follows the quintic over
+    # the rest; both ends keep their boundary conditions.
+    eq = C.move_to_target("m", ex.TIP)
+    d0 = _path_data(eq)
+    d3 = {**d0, "delay": jnp.asarray(0.3)}
+    ts = jnp.linspace(0.0, 1.0, 201)
+    plain = np.asarray(jax.vmap(lambda t: eq.reference(d0, t)[0])(ts))
+    late = np.asarray(jax.vmap(lambda t: eq.reference(d3, t)[0])(ts))
+    np.testing.assert_allclose(late[:, 2], plain[:, 2], atol=1e-12)
+    early = np.asarray(ts) <= 0.3
+    np.testing.assert_allclose(late[early, 0], 1.0, atol=1e-12)
+    assert late[~early, 0].min() < 0.99  # it does move, later
+    # The delayed horizontal at time d + u (1 - d) is the plain one at u.
+    u = np.asarray(ts)[::4]
+    shifted = np.asarray(jax.vmap(lambda t: eq.reference(d3, 0.3 + 0.7 * t)[0])(jnp.asarray(u)))
+    base = np.asarray(jax.vmap(lambda t: eq.reference(d0, t)[0])(jnp.asarray(u)))
+    np.testing.assert_allclose(shifted[:, 0], base[:, 0], atol=1e-12)
+    pos, vel, acc = eq.reference(d3, jnp.asarray(1.0 - 1e-15))
+    np.testing.assert_allclose(pos, [0.5, 0.0, -0.5], atol=1e-9)
+    np.testing.assert_allclose(vel, 0.0, atol=1e-9)
+
+
 def test_move_to_target_clears_box_in_simulation():
     """The arm's end point follows the lifted quintic over the box to target A."""
     ctl = C.Controller(ARM)

@@ -1,20 +1,29 @@
 # %% [markdown]
-# # 06 · Stairs: what the climbing algorithm does today
+# # 06 · Stairs: the climbing algorithm
 #
-# `controllers.walking.climbing_program` is the walking machine with terrain-aware
-# procedures: footholds snapped onto a tread (past its edge by `edge_margin`), a swing
-# heel path (a quintic with a lift) that clears the step edges, and the COM height held
-# over the support foot. `ClimbParams` are its numbers: a step of one tread, a higher,
-# slower swing, the torso loosely upright.
+# `controllers.walking.climbing_program` is the walking machine built with
+# `walking_controller(model, climb=True)`: the same states and procedures, with these
+# terrain-aware changes, all of them on the control side:
 #
-# **Climbing does not work yet.** The biped gets its swing foot onto the first tread;
-# later, when the rear leg has to reach (without a heel-off) and the body has to rise over
-# the front foot, it falls. This notebook shows what happens, honestly: the foot path
-# clearing the edge, the landing on the tread, and the fall (full version).
+# - **Footholds** snap onto a tread (past its edge by `edge_margin`), and the swing heel's
+#   quintic path has a lift that clears every step edge it crosses.
+# - **The swing foot rises before it moves forward** (`lift_first` of the swing): the
+#   rear foot's toe stands a centimetre from the next riser, so a path that went up and
+#   forward at once would kick it.
+# - **In double support the COM travels along the line** from the rear support point to
+#   the front one: its sideways target follows its forward progress, so it stays inside
+#   the support polygon even when the forward motion is slow.
+# - **The rise is split**: `rise_in_double` of a step's rise is made in double support,
+#   blended by the same progress (the rear leg still reaches the lower tread); the rest is
+#   made on the front leg after lift-off, its height target ramped by a smooth step over
+#   `rise_time` (a jump in the target launched the figure off its stance foot).
 #
-# The short version (CI) puts the staircase 0.3 m ahead, so that the first swing meets
-# it, and runs 3 s. `NEWTONJAX_NB_FULL=1` uses the bundled `biped_stairs` model (the
-# staircase 1.5 m ahead: a few steps of walking first) for 20 s.
+# `ClimbParams` are its numbers. The gait is statically balanced like the walk, and slow:
+# a step of one tread about every 4.3 s.
+#
+# The short version (CI) puts a 3-step staircase 0.4 m ahead, so that the first swing
+# meets it, and climbs for 11 s (two treads). `NEWTONJAX_NB_FULL=1` climbs all 8 steps
+# of `newtonjax climb`'s default staircase (1 m ahead) in 60 s.
 
 # %%
 import dataclasses
@@ -36,9 +45,9 @@ if get_ipython() is not None:  # importing newtonjax selects matplotlib's Agg ba
     get_ipython().run_line_magic("matplotlib", "inline")
 
 FULL = os.environ.get("NEWTONJAX_NB_FULL") == "1"
-STAIRS = ({"start": 1.5, "steps": 8, "rise": 0.15, "run": 0.30} if FULL   # as biped_stairs.toml
-          else {"start": 0.30, "steps": 3, "rise": 0.15, "run": 0.30})
-SECONDS = 20.0 if FULL else 3.0
+STAIRS = ({"start": 1.0, "steps": 8, "rise": 0.15, "run": 0.30} if FULL   # `newtonjax climb`'s default
+          else {"start": 0.4, "steps": 3, "rise": 0.15, "run": 0.30})
+SECONDS = 60.0 if FULL else 11.0
 OUT = pathlib.Path(tempfile.mkdtemp(prefix="newtonjax-nb06-"))
 print("full version" if FULL else "short version", STAIRS, f"{SECONDS:g} s")
 
@@ -53,6 +62,8 @@ for f in dataclasses.fields(ClimbParams):
     a, b = getattr(walk, f.name), getattr(climb, f.name)
     if a != b:
         print(f"  {f.name:<15} walk {a:<6g} climb {b:g}")
+for f in sorted(set(f.name for f in dataclasses.fields(ClimbParams)) - set(f.name for f in dataclasses.fields(WalkParams))):
+    print(f"  {f:<15} (climbing only)   {getattr(climb, f):g}")
 
 # %% [markdown]
 # ## Run it
@@ -151,15 +162,51 @@ if landed:
           f"(tread from x = {start} m at z = {rise} m)")
 
 # %% [markdown]
+# ## Up the stairs
+#
+# The heights of both heels and of the COM over time, against the treads' heights; and
+# the COM's path over the staircase (side view). Each heel sits on a tread between swings
+# and goes up one tread per swing; the COM rises partly in double support and the rest on
+# the front leg.
+
+# %%
+com = np.einsum("tbi,b->ti", pos, np.asarray(model.mass)) / float(np.sum(model.mass))
+fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 4))
+for k in range(STAIRS["steps"] + 1):
+    a1.axhline(k * rise, color="0.85", lw=0.8, zorder=0)
+for side in ("left", "right"):
+    a1.plot(t, point_path(f"{side}_foot")[:, 2], label=f"{side} heel")
+a1.plot(t, com[:, 2] - com[0, 2], "k", label="COM height gained")
+for i, ts, side in strikes:
+    a1.axvline(ts, color="0.6", ls=":", lw=0.8)
+a1.set(xlabel="t (s)", ylabel="z (m)", title="heels and COM (dotted: heel strikes)")
+a1.legend(fontsize=8)
+for k in range(STAIRS["steps"]):
+    a2.add_patch(Rectangle((start + k * run, 0), run if k < STAIRS["steps"] - 1 else 1.0, (k + 1) * rise,
+                           color="0.8", zorder=0))
+a2.plot(com[:, 0], com[:, 2], "k", lw=1, label="COM")
+for side in ("left", "right"):
+    h = point_path(f"{side}_foot")
+    a2.plot(h[:, 0], h[:, 2], lw=0.8, label=f"{side} heel")
+a2.set(xlabel="x (m)", ylabel="z (m)", title="side view", aspect="equal")
+a2.legend(fontsize=8)
+plt.show()
+
+# %% [markdown]
 # ## What happened
 #
-# The metrics tell the rest: whether (and why) it fell, how far it got, how much its COM
-# rose. Contacts stay honest throughout: they only push, inside the friction cone.
+# The metrics: whether it fell, how far it got, how much its COM rose. Contacts stay
+# honest throughout: they only push, inside the friction cone.
 
 # %%
 for k in ("fell", "time_to_fall", "fall_reason", "distance", "height_gained", "steps", "torso_height_min",
-          "max_tensile_contact_force", "friction_cone_violation"):
+          "max_tensile_contact_force", "friction_cone_violation", "foot_slip"):
     print(f"  {k:<27} {metrics[k]}")
 print("states:", metrics["time_in_state"]["walk"])
-assert metrics["max_tensile_contact_force"] <= 1e-6
+assert metrics["max_tensile_contact_force"] <= 1e-6 and metrics["friction_cone_violation"] <= 1e-6
+assert not metrics["fell"] and not metrics["diverged"]
+# Both heels end on a tread: the second (short version) or the top of the staircase (full).
+heels_end = [point_path(f"{side}_foot")[-1, 2] for side in ("left", "right")]
+print("heels end at z =", np.round(heels_end, 3), "m")
+assert min(heels_end) > (STAIRS["steps"] if FULL else 2) * rise - 0.01
 display(Image(filename=str(OUT / "summary.png")))
