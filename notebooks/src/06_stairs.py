@@ -58,7 +58,7 @@ print("full version" if FULL else "short version", STAIRS, f"{SECONDS:g} s")
 
 # %%
 walk, climb = WalkParams(), ClimbParams()
-for f in dataclasses.fields(ClimbParams):
+for f in dataclasses.fields(WalkParams):
     a, b = getattr(walk, f.name), getattr(climb, f.name)
     if a != b:
         print(f"  {f.name:<15} walk {a:<6g} climb {b:g}")
