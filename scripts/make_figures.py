@@ -1,15 +1,19 @@
 """The README's pictures, drawn from outputs the commands write (nothing is simulated here).
 
-    .venv/bin/python scripts/make_figures.py [--walk out/walk] [--tune out/tune_arm] [--out docs/img]
+    .venv/bin/python scripts/make_figures.py [--walk out/walk] [--climb out/climb] [--tune out/tune_arm]
+                                             [--out docs/img]
 
 - `walk_stride.png`: side views of the biped at six instants across one stride of a
   `newtonjax walk` run (its `trajectory.npz` and `metrics.json`), each body's silhouette
   (its shape projected on the x-z plane), the contact points that carry weight marked;
+- `climb_stairs.png`: the biped on the staircase of a `newtonjax climb` run, its
+  silhouette at evenly spaced instants from the first step onto the stairs to the end;
 - `tune_loss.png`: the loss curve of a `newtonjax tune` run (its `history.json`).
 
 Regenerate them after the outputs change:
 
     bash scripts/main.sh
+    .venv/bin/newtonjax climb --steps 8 --seconds 60 --out out/climb --no-animation
     .venv/bin/newtonjax tune configs/tune_arm.toml --out out/tune_arm
     .venv/bin/python scripts/make_figures.py
 """
@@ -89,6 +93,40 @@ def walk_stride(run: pathlib.Path, path: pathlib.Path, panels: int = 6):
     return path
 
 
+def climb_stairs(run: pathlib.Path, path: pathlib.Path, poses: int = 9):
+    """The figure on the staircase at `poses` instants, one side view (x-z), from the
+    first heel strike on a tread to the end of the run."""
+    data = np.load(run / "trajectory.npz")
+    metrics = json.loads((run / "metrics.json").read_text())
+    stairs = metrics["stairs"]
+    model = nj.load_model("biped")
+    t, pos, quat = data["t"], data["pos"], data["quat"]
+    feet = [model.body_index(f"{s}_foot") for s in ("left", "right")]
+    up = np.flatnonzero(pos[:, feet, 2].max(1) > pos[0, feet, 2].max() + 0.5 * stairs["rise"])
+    t0 = float(t[up[0]]) if len(up) else float(t[0])
+    fig, ax = plt.subplots(figsize=(11, 4.6), constrained_layout=True)
+    x0, run_, rise, n = stairs["start"], stairs["run"], stairs["rise"], stairs["steps"]
+    x_end = float(pos[-1, :, 0].max()) + 0.6
+    ax.fill_between([x0 - 1.0, x0], [0, 0], [-0.02, -0.02], color="0.55")
+    for k in range(n):
+        right = x0 + (k + 1) * run_ if k < n - 1 else max(x_end, x0 + n * run_)
+        ax.fill([x0 + k * run_, right, right, x0 + k * run_], [0, 0, (k + 1) * rise, (k + 1) * rise],
+                color="0.8", ec="0.55", lw=0.6, zorder=0)
+    for j, ti in enumerate(np.linspace(t0, float(t[-1]), poses)):
+        k = int(np.argmin(np.abs(t - ti)))
+        for b, poly in enumerate(_silhouettes(model, pos[k], quat[k])):
+            ax.fill(poly[:, 0], poly[:, 1], color=_body_color(model.body_names[b], b), alpha=0.8, lw=0.4, ec="k")
+        ax.text(float(pos[k, 0, 0]), float(pos[k, 0, 2]) + 0.45, f"{t[k]:.0f} s", ha="center", fontsize=7)
+    ax.set(xlim=(x0 - 1.0, x_end), ylim=(-0.05, n * rise + 2.1), aspect="equal", xlabel="x (m)", ylabel="z (m)")
+    ax.set_title(f"newtonjax climb: {n} steps of {rise:.2f} m x {run_:.2f} m, "
+                 f"COM up {metrics['height_gained']:.2f} m in {metrics['sim_time']:.0f} s, "
+                 f"{metrics['steps']} heel strikes, {'fell' if metrics['fell'] else 'no fall'}", fontsize=9)
+    with atomic_path(path, force=True) as tmp:
+        fig.savefig(tmp, dpi=90, format="png")
+    plt.close(fig)
+    return path
+
+
 def tune_loss(run: pathlib.Path, path: pathlib.Path):
     """The loss at each accepted point of a tuning run (a rejected trial step keeps the
     point, and is counted in the title)."""
@@ -115,12 +153,14 @@ def tune_loss(run: pathlib.Path, path: pathlib.Path):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--walk", default="out/walk", help="a `newtonjax walk` output folder")
+    ap.add_argument("--climb", default="out/climb", help="a `newtonjax climb` output folder")
     ap.add_argument("--tune", default="out/tune_arm", help="a `newtonjax tune` output folder")
     ap.add_argument("--out", default="docs/img", help="where the pictures go")
     args = ap.parse_args(argv)
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     for label, folder, fn, name in (("walk", args.walk, walk_stride, "walk_stride.png"),
+                                    ("climb", args.climb, climb_stairs, "climb_stairs.png"),
                                     ("tune", args.tune, tune_loss, "tune_loss.png")):
         folder = pathlib.Path(folder)
         if not folder.is_dir():
