@@ -1,0 +1,78 @@
+"""Stair climbing (issue 5): `newtonjax climb` up a staircase, the figures the README quotes.
+
+One run of `controllers.biped_run.run_walk(algorithm="climb")` (what `newtonjax climb`
+runs, default `ClimbParams`) on a staircase of `--steps` steps of `--rise` x `--run` from
+x = `--stairs-at`. It records whether the figure fell, when each foot reached the top and
+when both stood there, the COM's height gained (the stairs less the climber's crouch), the
+heel strikes, the honest-contact figures and the compile and run times, with the machine.
+
+    .venv/bin/python benchmarks/climb.py [--steps 8 --rise 0.15 --run 0.30 --stairs-at 1.0
+                                          --seconds 60 --json benchmarks/climb_results.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+_here = os.path.dirname(os.path.abspath(__file__))
+sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _here]  # benchmarks/controllers.py
+sys.path.insert(0, os.path.dirname(_here))
+
+import importlib.util  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+sys.path.insert(1, os.path.join(os.path.dirname(_here), "tests"))
+_spec = importlib.util.spec_from_file_location("_bench_common", os.path.join(_here, "_common.py"))
+_common = importlib.util.module_from_spec(_spec)
+sys.modules["_bench_common"] = _common
+_spec.loader.exec_module(_common)
+from controllers.biped_run import run_walk, setup  # noqa: E402
+from newtonjax._output import check_writable, save_json  # noqa: E402
+
+KEYS = ("fell", "time_to_fall", "fall_reason", "diverged", "height_gained", "distance", "steps", "heel_strike_times",
+        "step_length", "cadence", "mean_speed", "max_tensile_contact_force", "friction_cone_violation", "foot_slip",
+        "peak_joint_torque", "max_constraint_error", "compile_time", "run_time", "wall_time")
+
+
+def climb(stairs: dict, seconds: float) -> dict:
+    """One climb; its metrics and when the feet reached the top tread."""
+    traj, _machine, metrics = run_walk(seconds=seconds, stairs=stairs, algorithm="climb", progress=True,
+                                       report=False, animate=False)
+    model, _ = setup(stairs, "climb")
+    feet = [model.body_index(f"{s}_foot") for s in ("left", "right")]
+    pos, t = np.asarray(traj.pos), np.asarray(traj.t)
+    # A foot is on the top when its body is within half a rise of the top tread's height
+    # above where it started.
+    top = pos[0, feet, 2] + stairs["steps"] * stairs["rise"] - 0.5 * stairs["rise"]
+    on_top = pos[:, feet, 2] > top
+    first = [float(t[np.argmax(on_top[:, i])]) if on_top[:, i].any() else None for i in range(2)]
+    both = np.flatnonzero(on_top.all(1))
+    return {"stairs": stairs, "seconds": seconds, **{k: metrics[k] for k in KEYS},
+            "foot_on_top_at": dict(zip(("left", "right"), first)),
+            "both_feet_on_top_at": float(t[both[0]]) if len(both) else None}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--steps", type=int, default=8)
+    ap.add_argument("--rise", type=float, default=0.15)
+    ap.add_argument("--run", type=float, default=0.30)
+    ap.add_argument("--stairs-at", type=float, default=1.0)
+    ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--json", default="benchmarks/climb_results.json")
+    args = ap.parse_args(argv)
+    check_writable(args.json, force=True)  # the results file is regenerated
+    stairs = {"start": args.stairs_at, "steps": args.steps, "rise": args.rise, "run": args.run}
+    res = {"machine": _common.machine_info(), **climb(stairs, args.seconds)}
+    save_json(args.json, res, force=True)
+    print(f"climb: {'fell' if res['fell'] else 'no fall'}; both feet on top at {res['both_feet_on_top_at']} s; "
+          f"COM up {res['height_gained']:.3f} m; {res['steps']} heel strikes; wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
