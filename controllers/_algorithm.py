@@ -41,6 +41,7 @@ from newtonjax._kinematics import kinematics
 from newtonjax._state import init_state as _core_init_state
 from newtonjax._step import Trajectory, _record, step as _core_step
 
+from ._compose import unwrap
 from ._lowlevel import Loose
 
 # A step past these has blown up (see `Program.step`).
@@ -90,6 +91,9 @@ class Context:
     def in_state(self, machine: str, state: str):
         m = self._program._machine_index(machine)
         return self.control.machine[m] == self._program.machines[m].state_index(state)
+
+    def event_index(self, name: str) -> int:
+        return self._program.equations_event_index(name)
 
 
 class Predicate:
@@ -192,7 +196,7 @@ def per_binding(fn: Callable, label: str = "per_binding") -> Predicate:
 def event(name: str) -> Predicate:
     """A user event (`Controller.add_event`) fired in the step before (at its isolated time)."""
     def fn(c):
-        return c.fired[c._program.equations_event_index(name)]
+        return c.fired[c.event_index(name)]
     return Predicate(fn, f"event({name})")
 
 
@@ -439,6 +443,21 @@ class Controller:
         self.machines.append(m)
         return m
 
+    def include(self, other: "Controller", prefix: str, within: tuple[str, str],
+                params: Callable | None = None) -> "Controller":
+        """Include another algorithm as a sub-algorithm that runs while machine `within[0]`
+        is in state `within[1]` (how algorithms combine: walk until the stairs, climb, walk on).
+
+        Its machines, equations, cost terms, events and variables are renamed `prefix + name`
+        (its top-level machines become sub-machines of `within`); `params` is a lens from
+        this algorithm's parameters to the part the included one reads (`lambda p: p.climb`;
+        default: the same parameters). Both must be built for the same model object with the
+        same roles. Leaving `within` stops it and switches off everything it added; entering
+        it again starts it from its initial states. Returns self."""
+        from ._compose import include
+
+        return include(self, other, prefix, within, params)
+
     def equation(self, eq, loose: float | None = None, active: bool = False) -> str:
         """Define an equation up front (an `Equation`, `Loose` one or `per_role` factory); returns its name."""
         if isinstance(eq, Loose):
@@ -660,7 +679,7 @@ class Program:
     def _check_data(self, m, tr, a):
         lay = self.equations.layout
         for k in self._instances[self._logical_index(a.name)]:
-            eq = self._slot_equations[k]
+            eq = unwrap(self._slot_equations[k])
             init = eq.init_data(self.model, lay)
             for key, value in a.data:
                 if key == "weight" and "weight" not in init:

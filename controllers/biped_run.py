@@ -69,21 +69,50 @@ class ParamsError(ValueError):
 
 # --- parameters ---------------------------------------------------------------------------
 
+ALGORITHMS = ("walk", "climb", "route")
+
+
 def params_class(algorithm: str = "walk"):
-    """The parameter class of an algorithm: `WalkParams`, or `ClimbParams` for "climb" when
-    `controllers.walking` has one."""
-    if algorithm == "climb" and hasattr(walking, "ClimbParams"):
-        return walking.ClimbParams
-    return walking.WalkParams
+    """The parameter class of an algorithm: `WalkParams`, `ClimbParams` ("climb") or
+    `RouteParams` ("route": walk, climb the stairs, walk on)."""
+    return {"climb": walking.ClimbParams, "route": walking.RouteParams}.get(algorithm, walking.WalkParams)
 
 
-def _fields(cls) -> tuple[str, ...]:
-    return tuple(f.name for f in dataclasses.fields(cls))
+def _fields(params) -> tuple[str, ...]:
+    """Every number's name; the fields of a nested parameters module as `outer.inner`."""
+    out = []
+    for f in dataclasses.fields(params):
+        value = getattr(params, f.name)
+        if dataclasses.is_dataclass(value):
+            out += [f"{f.name}.{n}" for n in _fields(value)]
+        else:
+            out.append(f.name)
+    return tuple(out)
+
+
+def _get(params, name: str):
+    for part in name.split("."):
+        params = getattr(params, part)
+    return params
+
+
+def _replaced(params, values: Mapping):
+    """`params` with the (possibly dotted) fields in `values` replaced."""
+    top: dict = {}
+    for name, v in values.items():
+        head, _, rest = name.partition(".")
+        top.setdefault(head, {})
+        if rest:
+            top[head][rest] = v
+        else:
+            top[head] = v
+    return dataclasses.replace(params, **{k: (_replaced(getattr(params, k), v) if isinstance(v, dict) else v)
+                                          for k, v in top.items()})
 
 
 def params_to_dict(params) -> dict[str, float]:
-    """Every field of a parameters module as `{name: float}`."""
-    return {name: float(getattr(params, name)) for name in _fields(type(params))}
+    """Every field of a parameters module as `{name: float}` (nested ones as `outer.inner`)."""
+    return {name: float(_get(params, name)) for name in _fields(params)}
 
 
 def params_to_json(params, path=None, *, force: bool = False) -> str:
@@ -95,14 +124,15 @@ def params_to_json(params, path=None, *, force: bool = False) -> str:
 
 
 def apply_overrides(overrides: Mapping, base, source: str = "parameters"):
-    """`base` with the fields named in `overrides` replaced (numbers only).
+    """`base` with the fields named in `overrides` replaced (numbers only; a nested
+    module's fields as `outer.inner`, e.g. `climb.time_in_air` of `RouteParams`).
 
     Raises `ParamsError` naming `source` and the key for an unknown field (with the nearest
     names) or a value that is not a finite number."""
     if not isinstance(overrides, Mapping):
         raise ParamsError(f"{source}: parameters must be a JSON object of name: number, "
                           f"not {type(overrides).__name__}")
-    names = _fields(type(base))
+    names = _fields(base)
     values = {}
     for key, value in overrides.items():
         if key not in names:
@@ -113,7 +143,7 @@ def apply_overrides(overrides: Mapping, base, source: str = "parameters"):
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
             raise ParamsError(f"{source}: parameter '{key}' must be a finite number, got {value!r}")
         values[key] = float(value)
-    return dataclasses.replace(base, **values)
+    return _replaced(base, values)
 
 
 def params_from_json(source, base=None):
@@ -175,11 +205,10 @@ _SETUPS: dict = {}
 
 def setup(stairs=None, algorithm: str = "walk"):
     """`(model, program)` for flat ground or a staircase, built once per process."""
-    if algorithm not in ("walk", "climb"):
-        raise ValueError(f"algorithm must be 'walk' or 'climb', not {algorithm!r}")
+    if algorithm not in ALGORITHMS:
+        raise ValueError(f"algorithm must be one of {', '.join(map(repr, ALGORITHMS))}, not {algorithm!r}")
     stairs = check_stairs(stairs)
-    climbing = algorithm == "climb" and hasattr(walking, "climbing_program")
-    key = (tuple(sorted(stairs.items())) if stairs else None, climbing)
+    key = (tuple(sorted(stairs.items())) if stairs else None, algorithm)
     if key not in _SETUPS:
         if stairs is None:
             model = nj.load_model("biped")
@@ -187,9 +216,12 @@ def setup(stairs=None, algorithm: str = "walk"):
             from newtonjax.models._biped import biped_spec
 
             model = nj.build_model(biped_spec(stairs=stairs))
-        program = walking.climbing_program(model) if climbing else walking.walking_program(model)
+        program = _PROGRAMS[algorithm](model)
         _SETUPS[key] = (model, program)
     return _SETUPS[key]
+
+
+_PROGRAMS = {"walk": walking.walking_program, "climb": walking.climbing_program, "route": walking.route_program}
 
 
 def parse_push(text: str, default_body: str = "torso") -> tuple:
@@ -543,8 +575,9 @@ def run_walk(seconds: float = 20.0, params=None, out=None, pushes: Sequence = ()
         stdout at the end).
     - `animate`: also write the animation.
     - `force`: overwrite existing outputs (otherwise `OutputExistsError`, before any work).
-    - `algorithm`: "walk", or "climb" (`controllers.walking.climbing_program` when it
-        exists, the walking program otherwise).
+    - `algorithm`: "walk" (`walking_program`), "climb" (`climbing_program`) or "route"
+        (`route_program`: walk to the stairs, climb them, walk on along the landing; the
+        hand-overs decided by the world state).
     - `chunk`: steps per compiled chunk; `fps`, `animation_seconds`: of the animation.
 
     **Returns:** `(traj, machine, metrics)`: the `Trajectory`, the machine states (T,
@@ -594,9 +627,8 @@ def run_walk(seconds: float = 20.0, params=None, out=None, pushes: Sequence = ()
             bar.note(f"{e}; keeping the {len(machine) - 1} steps before it")
     metrics = gait_metrics(model, traj, machine, names, stats["wall_time"], run_time=stats["run_time"],
                            compile_time=stats["compile_time"], pushes=pushes,
-                           fall_height=getattr(params, "fall_height", None))
-    metrics.update(algorithm=algorithm, program=(walking.climbing_program.__name__ if algorithm == "climb" and
-                                                  hasattr(walking, "climbing_program") else "walking_program"),
+                           fall_height=getattr(params, "fall_height", getattr(getattr(params, "walk", None), "fall_height", None)))
+    metrics.update(algorithm=algorithm, program=_PROGRAMS[algorithm].__name__,
                    model=model.name, stairs=stairs, chunk=stats["chunk"], params=params_to_dict(params),
                    seconds_requested=n_steps * dt, diverged=diverged is not None,
                    divergence=str(diverged) if diverged is not None else None,

@@ -109,13 +109,22 @@ def _heel(model: Model, side: str):
     return tuple(float(v) for v in pts.mean(0))
 
 
-def walking_controller(model: Model, *, climb: bool = False) -> A.Controller:
+def walking_controller(model: Model, *, climb: bool = False, until: str | None = None) -> A.Controller:
     """The walking algorithm as a `Controller` (build it, run with `WalkParams`).
 
     `climb=True` builds the stair-climbing variant (run it with `ClimbParams`): in double
     support the COM moves along the line from the rear support point to the front one,
     its sideways target and its height following its progress along that line, so it
-    stays inside the support polygon and rises as it comes over the higher foot."""
+    stays inside the support polygon and rises as it comes over the higher foot.
+
+    `until` gives the algorithm an end, a state DONE it enters from double support, once
+    the weight is over the front foot (when the next swing would start), and where it
+    stands on both feet for a higher-level machine to hand over (`route_controller`):
+    `"stairs"`: when the next step would land higher than the front foot stands (a
+    staircase begins within a step); `"level"`: when both feet stand on one level and the
+    next step would land on it too (the top of a staircase reached)."""
+    if until not in (None, "stairs", "level"):
+        raise ValueError(f"until must be None, 'stairs' or 'level', not {until!r}")
     torso = model.body_index("torso")
     heels = {s: _heel(model, s) for s in SIDES}
     com = COM()
@@ -299,7 +308,10 @@ def walking_controller(model: Model, *, climb: bool = False) -> A.Controller:
                        horizon=P(lambda p: p.foot_horizon), weight=P(lambda p: p.w_down)),
         knee,
     ]
-    fallen = A.Predicate(lambda c: c.inst.kin.pos[torso, 2] < c.params.fall_height, "torso-below-fall-height")
+    def torso_low(c):  # the torso COM below fall_height above the terrain under it
+        x = c.inst.kin.pos[torso]
+        return x[2] - ground.height(x[0], x[1]) < c.params.fall_height
+    fallen = A.Predicate(torso_low, "torso-below-fall-height")
     # A strike counts once the foot has been on its way a while (a foot lifting off can
     # touch again in its first instants).
     strike = (A.hits_ground("{swing}_foot") | A.hits_ground("{swing}_toe")) & A.after(lambda c: 0.3 * c.params.time_in_air)
@@ -329,6 +341,29 @@ def walking_controller(model: Model, *, climb: bool = False) -> A.Controller:
     # predicate on the world state), or at the latest after max_double.
     flat = A.on_ground("{swing}_toe") & A.on_ground("{swing}_foot")
     ready = A.after(lambda c: c.params.double_support) & flat & A.per_binding(shifted)
+    if until is not None:
+        def next_step(c, r):
+            # Where the next swing (of the rear foot, from the front one) would land, from where
+            # the front foot stands: the foothold's x, how high the ground is there above the
+            # front heel, and whether an edge moved it.
+            p = c.params
+            front = Point(f"{r.swing}_foot", heels[r.swing]).value(c.inst)
+            want = front[0] + p.step_length
+            x = ground.foothold(want, front[1], foot_len, p.edge_margin)
+            return x, ground.height(x + 0.5 * foot_len, front[1]) - front[2], x != want
+
+        def end(r):
+            def fn(c):
+                _, up, moved = next_step(c, r)
+                if until == "stairs":
+                    return moved | (up > 0.02)
+                rear = Point(f"{r.stance}_foot", heels[r.stance]).value(c.inst)
+                front = Point(f"{r.swing}_foot", heels[r.swing]).value(c.inst)
+                return (jnp.abs(front[2] - rear[2]) < 0.02) & ~moved & (jnp.abs(up) < 0.02)
+            return fn
+        done = ready & A.per_binding(end, f"until-{until}")
+        for s in ("DOUBLE-SUPPORT", "TOE-OFF"):  # before the next swing, so it wins when both hold
+            walk.transition(s, "DONE", done)
     walk.transition("DOUBLE-SUPPORT", "SWING", ready | A.after(lambda c: c.params.max_double),
                     [A.swap_roles(), *swing_start])
     # TOE-OFF (stairs): once the COM is toe_off_at of the way to the front foot, the rear
@@ -347,7 +382,7 @@ def walking_controller(model: Model, *, climb: bool = False) -> A.Controller:
     ])
     walk.transition("TOE-OFF", "SWING", ready | A.after(lambda c: c.params.max_double),
                     [A.swap_roles(), *swing_start])
-    for s in ("LAUNCH", "SWING", "DOUBLE-SUPPORT", "TOE-OFF"):
+    for s in ("LAUNCH", "SWING", "DOUBLE-SUPPORT", "TOE-OFF") + (("DONE",) if until else ()):
         walk.transition(s, "FALLEN", fallen, [A.remove_equation(
             "torso-orientation", "com-height-stance", "com-height-swing", "balance-single", "balance-double", "swing-heel", "swing-foot",
             "swing-toe", "stance-toe", "stance-knee", "stance-foot", "stance-heel-down", "swing-heel-down"),
@@ -439,4 +474,50 @@ def climbing_program(model: Model):
     return walking_controller(model, climb=True).build()
 
 
-__all__ = ["ClimbParams", "WalkParams", "climbing_program", "walking_controller", "walking_program"]
+def _route_walk():
+    return WalkParams(launch_time=2.0, torso_horizon=0.6)
+
+
+def _route_climb():
+    return ClimbParams(launch_time=0.5)
+
+
+class RouteParams(eqx.Module):
+    """The combined algorithm's numbers: the walking algorithm's (`walk`) and the climbing
+    algorithm's (`climb`), each used while its algorithm runs. The climb starts with the
+    weight already over the front foot, so its weight shift (`launch_time`) is short. The
+    walk on the landing starts from the climber's crouch with the torso swaying (the
+    climb holds it upright loosely): its weight shift is longer (2 s) and its torso
+    correction slower (0.6 s), or the first steps on the landing throw it over."""
+
+    walk: WalkParams = eqx.field(default_factory=_route_walk)
+    climb: ClimbParams = eqx.field(default_factory=_route_climb)
+
+
+def route_controller(model: Model) -> A.Controller:
+    """Walk on the flat, climb a staircase, walk on along its landing, in one rollout.
+
+    A higher-level machine `route` (WALK <-> CLIMB) hands control from one algorithm to the
+    other by the world state: the walking algorithm (`walk/`, `until="stairs"`) ends in DONE
+    when its next step would land higher than the foot it stands on; the climbing algorithm
+    (`climb/`, `until="level"`) runs from there and ends once both feet stand on one level
+    with level ground a step ahead; then the walk starts again. Each hand-over swaps the
+    roles, so the foot the weight is on becomes the stance foot of the next algorithm's
+    first swing. Run it with `RouteParams`."""
+    ctl = A.Controller(model, roles={"swing": ("right", "left"), "stance": ("left", "right")})
+    route = ctl.machine("route", "WALK")
+    ctl.include(walking_controller(model, until="stairs"), "walk/", within=("route", "WALK"), params=lambda p: p.walk)
+    ctl.include(walking_controller(model, climb=True, until="level"), "climb/", within=("route", "CLIMB"),
+                params=lambda p: p.climb)
+    route.transition("WALK", "CLIMB", A.in_state("walk/walk", "DONE"), [A.swap_roles()])
+    route.transition("CLIMB", "WALK", A.in_state("climb/walk", "DONE"), [A.swap_roles()])
+    return ctl
+
+
+def route_program(model: Model):
+    """`route_controller(model).build()`: run it with `RouteParams`."""
+    return route_controller(model).build()
+
+
+__all__ = ["ClimbParams", "RouteParams", "WalkParams", "climbing_program", "route_controller", "route_program",
+           "walking_controller", "walking_program"]

@@ -154,7 +154,7 @@ def _cmd_walk(args) -> int:
         _check_stairs_args(stairs)
     elif given:
         raise UserError(f"--{' --'.join(given)} describe a staircase: give --stairs-at X too (or use `newtonjax climb`)")
-    return _walk_common(args, stairs, "walk")
+    return _walk_common(args, stairs, "route" if stairs else "walk")
 
 
 def _check_stairs_args(stairs):
@@ -339,9 +339,11 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("examples", help="list the bundled example models")
     e.set_defaults(func=_cmd_examples)
 
-    w = sub.add_parser("walk", help="the biped's walking algorithm: run it and write metrics, trajectory, animation")
+    w = sub.add_parser("walk", help="the biped's walking algorithm: run it and write metrics, trajectory, animation; "
+                                    "with --stairs-at, walk to a staircase, climb it and walk on along its landing")
     _add_run_options(w, "out/walk")
-    w.add_argument("--stairs-at", type=float, metavar="X", help="put a staircase with its first step's edge at x = X (m)")
+    w.add_argument("--stairs-at", type=float, metavar="X", help="put a staircase with its first step's edge at x = X (m): the walk hands over to the "
+                   "climbing algorithm before it and back to walking on the top landing")
     w.add_argument("--steps", type=int, help="stairs: number of steps (default 8)")
     w.add_argument("--rise", type=float, help="stairs: step height (m, default 0.15)")
     w.add_argument("--run", type=float, help="stairs: step depth (m, default 0.30)")

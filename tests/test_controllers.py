@@ -474,6 +474,123 @@ def test_supervisor_hands_control_between_sub_algorithms(composition):
     assert q.max() > float(SWAP.up - SWAP.margin) and q.min() < float(SWAP.down + SWAP.margin)
 
 
+# --- one algorithm included twice, each copy with its own parameters ---------------------------
+
+
+class ReachParams(eqx.Module):
+    target: jax.Array
+    horizon: jax.Array
+    delay: jax.Array
+
+
+class TwoReaches(eqx.Module):
+    flex: ReachParams
+    extend: ReachParams
+    margin: jax.Array
+
+
+def reach_algorithm():
+    """One algorithm: wait `delay`, then drive the elbow to `target` by PD; its own event
+    (the elbow past the middle of its way) counted in a variable."""
+    ctl = C.Controller(ARM, variables={"passed": 0.0})
+    ctl.add_event("half-way", lambda inst: JointAngle("elbow").value(inst)[0] - 0.5 * inst.params.target)
+    m = ctl.machine("reach", initial="WAIT")
+    m.transition("WAIT", "ON", C.after(lambda c: c.params.delay), [
+        C.add_equation(C.set_angle_with_pd("elbow", "elbow"), target=lambda c: c.params.target,
+                       horizon=lambda c: c.params.horizon)])
+    m.transition("ON", "ON", C.event("half-way"), [C.set_var("passed", lambda c: c.var("passed") + 1.0)])
+    return ctl
+
+
+@pytest.fixture(scope="module")
+def included():
+    """The same algorithm included twice under a supervisor that hands the elbow from one
+    copy to the other by its angle; the copies read different parts of the parameters."""
+    ctl = C.Controller(ARM)
+    ctl.equation(C.set_angle_with_pd("shoulder-hold", "shoulder", [0.0], 0.2), active=True)
+    sup = ctl.machine("sup", initial="FLEX")
+    ctl.include(reach_algorithm(), "flex/", within=("sup", "FLEX"), params=lambda p: p.flex)
+    ctl.include(reach_algorithm(), "extend/", within=("sup", "EXTEND"), params=lambda p: p.extend)
+    elbow = lambda c: JointAngle("elbow").value(c.inst)[0]  # noqa: E731
+    sup.transition("FLEX", "EXTEND", lambda c: elbow(c) > c.params.flex.target - c.params.margin)
+    sup.transition("EXTEND", "FLEX", lambda c: elbow(c) < c.params.extend.target + c.params.margin)
+    program = ctl.build()
+    f = lambda *v: jnp.asarray(v, float)  # noqa: E731
+    params = TwoReaches(ReachParams(*f(0.7, 0.15, 0.05)), ReachParams(*f(-0.4, 0.25, 0.1)), jnp.asarray(0.1))
+    final, traj, machine = program.rollout(program.init_state(), 600, 5e-3, params)
+    return program, params, final, traj, np.asarray(machine)
+
+
+def test_include_prefixes_every_name(included):
+    program, *_ = included
+    names = [m.name for m in program.machines]
+    assert names == ["sup", "flex/reach", "extend/reach"]
+    assert [m.active_in for m in program.machines[1:]] == [("sup", "FLEX"), ("sup", "EXTEND")]
+    assert {"flex/elbow", "extend/elbow"} <= set(program.equations.slot_names)
+    assert set(program.var_names) == {"flex/passed", "extend/passed"}
+    assert [e.name for e in program.equations.events] == ["flex/half-way", "extend/half-way"]
+
+
+def test_included_copies_read_their_own_parameters(included):
+    program, params, final, traj, machine = included
+    sup = program.state_names("sup")
+    q = np.asarray(traj.joint_q)[:, ARM.joint_index("elbow"), 0]
+    flex = machine[:, 0] == sup.index("FLEX")
+    hand_overs = np.nonzero(np.diff(machine[:, 0]) != 0)[0] + 1
+    assert len(hand_overs) >= 4
+    # Each copy drives the elbow toward its own target (up while FLEX, down while EXTEND)
+    # after its own delay; the other copy's equation is off meanwhile.
+    active = {n: program.equations.slot_index(n) for n in ("flex/elbow", "extend/elbow")}
+    for a, b in zip(hand_overs[:-1], hand_overs[1:]):
+        if flex[a]:
+            assert q[b] > q[a + 2], "flexing: the elbow rose toward flex.target"
+        else:
+            assert q[b] < q[a + 2], "extending: the elbow fell toward extend.target"
+    assert q.max() > float(params.flex.target - params.margin)
+    assert q.min() < float(params.extend.target + params.margin)
+    assert not np.any(np.asarray(final.slot_active)[active["flex/elbow"]] & np.asarray(final.slot_active)[active["extend/elbow"]])
+    # Each copy's own event, counted in its own variable.
+    passed = dict(zip(program.var_names, np.asarray(final.control.vars)))
+    assert passed["flex/passed"] >= 1 and passed["extend/passed"] >= 1
+
+
+def test_gradient_through_an_included_copys_parameters(included):
+    program, params, *_ = included
+
+    def final_angle(h):
+        p = eqx.tree_at(lambda p: p.flex.horizon, params, h)
+        final, _, _ = program.rollout(program.init_state(), 40, 5e-3, p)
+        return JointAngle("elbow").value(make_instant(ARM, program.equations, final))[0]
+
+    h = jnp.asarray(0.15)
+    g = jax.grad(final_angle)(h)
+    fd = (final_angle(h + 1e-5) - final_angle(h - 1e-5)) / 2e-5
+    assert abs(float(g)) > 1e-3
+    assert float(g) == pytest.approx(float(fd), rel=1e-4)
+
+
+@pytest.mark.parametrize("case, match", [
+    ("model", r"built for another model"),
+    ("within", r"within names no machine 'boss'"),
+    ("twice", r"a machine named 'a/reach' already exists"),
+    ("roles", r"role bindings"),
+])
+def test_include_errors(case, match):
+    ctl = C.Controller(ARM)
+    ctl.machine("sup", initial="A")
+    other = reach_algorithm()
+    with pytest.raises(ValueError, match=match):
+        if case == "model":
+            ctl.include(C.Controller(nj.load_model("pendulum")), "a/", within=("sup", "A"))
+        elif case == "within":
+            ctl.include(other, "a/", within=("boss", "A"))
+        elif case == "twice":
+            ctl.include(other, "a/", within=("sup", "A"))
+            ctl.include(reach_algorithm(), "a/", within=("sup", "A"))
+        else:
+            ctl.include(C.Controller(ARM, roles={"side": ("l", "r")}), "a/", within=("sup", "A"))
+
+
 # --- gradient through the parameter pytree ----------------------------------------------------
 
 
