@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -201,9 +202,9 @@ class QuinticEquation(Equation):
     """`move_to_target`: the point's acceleration follows a quintic from its position and
     velocity when the equation is switched on (`t0`) to `target` (with `target_vel`) in
     `duration`, plus a critically damped correction of horizon `tracking` toward the path
-    (so the point does not drift from it). After `duration` it holds the target. With
-    `delay` d > 0 the horizontal components follow their quintic over the last (1 - d) of
-    `duration` (the vertical one over all of it).
+    (so the point does not drift from it). After `duration` it holds the target. Built
+    with `delayed=True` it has the data `delay` d: the horizontal components follow their
+    quintic over the last (1 - d) of `duration` (the vertical one over all of it).
 
     With `clear` boxes ((center, size) pairs, world, axis-aligned), the vertical path is
     lifted by `lift * b(s)`, b = 64 s^3 (1-s)^3, the least lift keeping the point
@@ -219,6 +220,7 @@ class QuinticEquation(Equation):
     # Optional `target_fn(inst) -> (3,)`: the target re-planned every step (foot placement
     # from the state), replacing the data `target`; the path keeps its start and timing.
     target_fn: object = eqx.field(static=True, default=None)
+    delayed: bool = eqx.field(static=True, default=False)  # has the data `delay` (a second, horizontal quintic)
 
     def n_rows(self, model, layout):
         return 3
@@ -228,7 +230,8 @@ class QuinticEquation(Equation):
         def scalar(v):  # strongly typed, so a state restarted from a rollout's end does not retrace
             return jnp.asarray(v, jnp.float64)
         return {"target": z3, "target_vel": z3, "duration": scalar(0.5), "tracking": scalar(0.03),
-                "t0": scalar(0.0), "p0": z3, "v0": z3, "lift": scalar(0.0), "delay": scalar(0.0)}
+                "t0": scalar(0.0), "p0": z3, "v0": z3, "lift": scalar(0.0),
+                **({"delay": scalar(0.0)} if self.delayed else {})}
 
     def check(self, model, layout):
         if not isinstance(self.point, (Point, COM)):
@@ -240,6 +243,8 @@ class QuinticEquation(Equation):
         c = quintic_coefficients(data["p0"], data["v0"], jnp.zeros(3), data["target"], data["target_vel"],
                                  jnp.zeros(3), T)
         pos, vel, acc = quintic_eval(c, s, T)
+        if not self.delayed:
+            return self._lifted(data, s, pos, vel, acc)
         # The horizontal quintic starts `delay` of the way in (the point rises first).
         d = data["delay"]
         Th = T * (1.0 - d)
@@ -248,6 +253,11 @@ class QuinticEquation(Equation):
         pos_h, vel_h, acc_h = quintic_eval(ch, jnp.clip((s - d) / (1.0 - d), 0.0, 1.0), Th)
         e = jnp.zeros(3).at[self.up].set(1.0)
         pos, vel, acc = (jnp.where(e > 0, a, b) for a, b in ((pos, pos_h), (vel, vel_h), (acc, acc_h)))
+        return self._lifted(data, s, pos, vel, acc)
+
+    def _lifted(self, data, s, pos, vel, acc):
+        T = data["duration"]
+        e = jnp.zeros(3).at[self.up].set(1.0)
         b, db, ddb = _bump(s)
         return pos + data["lift"] * b * e, vel + data["lift"] * db / T * e, acc + data["lift"] * ddb / T**2 * e
 
@@ -259,7 +269,8 @@ class QuinticEquation(Equation):
         if not self.clear:
             return data
         s = jnp.linspace(0.02, 0.98, 49)
-        base = jnp.stack([self._path({**data, "lift": jnp.asarray(0.0)}, sk)[0] for sk in s])  # (49, 3)
+        flat = {**data, "lift": jnp.zeros_like(data["lift"])}
+        base = jax.vmap(lambda sk: self._path(flat, sk)[0])(s)  # (49, 3): one traced path, not 49
         b = _bump(s)[0]
         need = jnp.zeros(())
         horiz = [k for k in range(3) if k != self.up]
@@ -294,21 +305,21 @@ class QuinticEquation(Equation):
 
 
 def move_to_target(name: str, point: Quantity, *, clear=(), margin: float = 0.03, reach: float = 0.0,
-                   target_fn=None) -> QuinticEquation:
+                   target_fn=None, delayed: bool = False) -> QuinticEquation:
     """The paper's `move-to-target` by quintic interpolation (see `QuinticEquation`).
 
     Data set when it is switched on: `target` (3,), `target_vel` (3,), `duration` (s),
     `tracking` (s, the horizon of the correction toward the path), `lift` (m, a vertical
-    lift of the path's middle; chosen for you with `clear`), `delay` (the fraction of
-    `duration` the point rises before it moves horizontally: a foot lifting clear of a
-    riser its toe stands against; 0 by default). `clear`: boxes as
+    lift of the path's middle; chosen for you with `clear`), and with `delayed=True`
+    `delay` (the fraction of `duration` the point rises before it moves horizontally: a
+    foot lifting clear of a riser its toe stands against; 0 by default). `clear`: boxes as
     `(center, size)` pairs (or `TerrainSpec` boxes) the path must pass above.
     `target_fn(inst)`: re-plan the target every step instead (see `QuinticEquation`).
     """
     boxes = tuple((tuple(map(float, np.ravel(getattr(b, "center", b[0] if isinstance(b, tuple) else None)))),
                    tuple(map(float, np.ravel(getattr(b, "size", b[1] if isinstance(b, tuple) else None)))))
                   for b in clear)
-    return QuinticEquation(name, point, boxes, float(margin), float(reach), 2, target_fn)
+    return QuinticEquation(name, point, boxes, float(margin), float(reach), 2, target_fn, bool(delayed))
 
 
 def _tuple(target):

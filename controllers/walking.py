@@ -249,7 +249,7 @@ def walking_controller(model: Model, *, climb: bool = False, until: str | None =
     boxes = tuple((tuple(c), tuple(z)) for c, z in boxes)
     ctl.equation(A.per_role("swing-heel", lambda r: loose(move_to_target(
         "swing-heel", Point(f"{r.swing}_foot", heels[r.swing]), target_fn=placement(r), clear=boxes,
-        margin=0.04, reach=foot_len), 30.0)))
+        margin=0.04, reach=foot_len, delayed=climb), 30.0)))
     ctl.equation(A.per_role("swing-foot", lambda r: loose(orient_with_pd("swing-foot", f"{r.swing}_foot"), 10.0)))
     ctl.equation(A.per_role("swing-toe", lambda r: loose(set_angle_with_pd("swing-toe", f"{r.swing}_toe"), 3.0)))
     ctl.equation(A.per_role("stance-toe", lambda r: loose(set_angle_with_pd("stance-toe", f"{r.stance}_toe"), 3.0)))

@@ -230,7 +230,7 @@ def test_quintic_delay_holds_the_horizontal_start_then_reaches_the_target():
     # `delay` d: the vertical follows the plain quintic over the whole duration; the
     # horizontal stays at the start for the first d of it, then follows the quintic over
     # the rest; both ends keep their boundary conditions.
-    eq = C.move_to_target("m", ex.TIP)
+    eq = C.move_to_target("m", ex.TIP, delayed=True)
     d0 = _path_data(eq)
     d3 = {**d0, "delay": jnp.asarray(0.3)}
     ts = jnp.linspace(0.0, 1.0, 201)
@@ -711,6 +711,8 @@ def test_error_hits_ground_body_without_contacts():
     (lambda: C.add_named_equation("mix", [(1.0, Point("upper")), (1.0, JointAngle("elbow"))]),
      r"different sizes \[3, 1\]"),
     (lambda: C.add_equation(C.set_angle_with_pd("e", "elbow"), gain=2.0), r"equation 'e' has no data 'gain'"),
+    # A delay is only taken by a path built for it (the walk's does not pay for a second quintic).
+    (lambda: C.add_equation(C.move_to_target("m", ex.TIP), delay=0.3), r"equation 'm' has no data 'delay'"),
 ])
 def test_error_rows_do_not_fit_quantity(action, match):
     ctl, arm = _arm_ctl()
