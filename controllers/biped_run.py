@@ -608,7 +608,7 @@ def run_walk(seconds: float = 20.0, params=None, out=None, pushes: Sequence = ()
     pushes = check_pushes(pushes, model)
     names = {mm.name: tuple(mm.states) for mm in program.machines}
     first = next(iter(names.values())) if names else ()
-    label = "climb" if stairs else "walk"
+    label = "climb" if algorithm == "climb" else "walk"
     bar = _ProgressBar(label, n_steps, dt) if progress else None
     on_compile = (lambda: bar.note(f"compiling the rollout ({_chunk_size(n_steps, chunk)} steps a chunk)...")) \
         if bar else None

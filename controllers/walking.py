@@ -120,9 +120,10 @@ def walking_controller(model: Model, *, climb: bool = False, until: str | None =
     `until` gives the algorithm an end, a state DONE it enters from double support, once
     the weight is over the front foot (when the next swing would start), and where it
     stands on both feet for a higher-level machine to hand over (`route_controller`):
-    `"stairs"`: when the next step would land higher than the front foot stands (a
-    staircase begins within a step); `"level"`: when both feet stand on one level and the
-    next step would land on it too (the top of a staircase reached)."""
+    `"stairs"`: when the next step would land higher or lower than the front foot stands
+    (a staircase begins within a step, or the ground ends); `"level"`: when both feet
+    stand on one level and the next step would land on it too (the top of a staircase
+    reached)."""
     if until not in (None, "stairs", "level"):
         raise ValueError(f"until must be None, 'stairs' or 'level', not {until!r}")
     torso = model.body_index("torso")
@@ -342,21 +343,11 @@ def walking_controller(model: Model, *, climb: bool = False, until: str | None =
     flat = A.on_ground("{swing}_toe") & A.on_ground("{swing}_foot")
     ready = A.after(lambda c: c.params.double_support) & flat & A.per_binding(shifted)
     if until is not None:
-        def next_step(c, r):
-            # Where the next swing (of the rear foot, from the front one) would land, from where
-            # the front foot stands: the foothold's x, how high the ground is there above the
-            # front heel, and whether an edge moved it.
-            p = c.params
-            front = Point(f"{r.swing}_foot", heels[r.swing]).value(c.inst)
-            want = front[0] + p.step_length
-            x = ground.foothold(want, front[1], foot_len, p.edge_margin)
-            return x, ground.height(x + 0.5 * foot_len, front[1]) - front[2], x != want
-
         def end(r):
             def fn(c):
-                _, up, moved = next_step(c, r)
-                if until == "stairs":
-                    return moved | (up > 0.02)
+                _, up, moved = _next_step(model, c.inst, r, c.params)
+                if until == "stairs":  # the ground a step ahead is not where the front foot stands
+                    return moved | (jnp.abs(up) > 0.02)
                 rear = Point(f"{r.stance}_foot", heels[r.stance]).value(c.inst)
                 front = Point(f"{r.swing}_foot", heels[r.swing]).value(c.inst)
                 return (jnp.abs(front[2] - rear[2]) < 0.02) & ~moved & (jnp.abs(up) < 0.02)
@@ -388,6 +379,17 @@ def walking_controller(model: Model, *, climb: bool = False, until: str | None =
             "swing-toe", "stance-toe", "stance-knee", "stance-foot", "stance-heel-down", "swing-heel-down"),
             A.remove_quadratic("accelerations"), A.call(_limp)])
     return ctl
+
+
+def _next_step(model: Model, inst, r, p):
+    """Where the next swing (of the rear foot `r.stance`, from the front one `r.swing`) would
+    land, from where the front foot stands: the foothold's x, how much higher the ground is
+    there than the front heel, and whether a step's edge moved the foothold."""
+    ground, foot_len = _Ground(model), _foot_length(model)
+    front = Point(f"{r.swing}_foot", _heel(model, r.swing)).value(inst)
+    want = front[0] + p.step_length
+    x = ground.foothold(want, front[1], foot_len, p.edge_margin)
+    return x, ground.height(x + 0.5 * foot_len, front[1]) - front[2], x != want
 
 
 class _RampedHeight(LinearEquation):
@@ -499,9 +501,10 @@ def route_controller(model: Model) -> A.Controller:
 
     A higher-level machine `route` (WALK <-> CLIMB) hands control from one algorithm to the
     other by the world state: the walking algorithm (`walk/`, `until="stairs"`) ends in DONE
-    when its next step would land higher than the foot it stands on; the climbing algorithm
-    (`climb/`, `until="level"`) runs from there and ends once both feet stand on one level
-    with level ground a step ahead; then the walk starts again. Each hand-over swaps the
+    when its next step would land higher or lower than the foot it stands on; before a step
+    up the climbing algorithm (`climb/`, `until="level"`) runs from there and ends once both
+    feet stand on one level with level ground a step ahead; then the walk starts again. At
+    a drop (the landing's far end) the walk stays in DONE, standing. Each hand-over swaps the
     roles, so the foot the weight is on becomes the stance foot of the next algorithm's
     first swing. Run it with `RouteParams`."""
     ctl = A.Controller(model, roles={"swing": ("right", "left"), "stance": ("left", "right")})
@@ -509,7 +512,10 @@ def route_controller(model: Model) -> A.Controller:
     ctl.include(walking_controller(model, until="stairs"), "walk/", within=("route", "WALK"), params=lambda p: p.walk)
     ctl.include(walking_controller(model, climb=True, until="level"), "climb/", within=("route", "CLIMB"),
                 params=lambda p: p.climb)
-    route.transition("WALK", "CLIMB", A.in_state("walk/walk", "DONE"), [A.swap_roles()])
+    def rising(r):  # the walk stopped before a step up (not at a drop, where it stays standing)
+        return lambda c: _next_step(model, c.inst, r, c.params.walk)[1] > 0.02
+    route.transition("WALK", "CLIMB", A.in_state("walk/walk", "DONE") & A.per_binding(rising, "step-up-ahead"),
+                     [A.swap_roles()])
     route.transition("CLIMB", "WALK", A.in_state("climb/walk", "DONE"), [A.swap_roles()])
     return ctl
 

@@ -14,12 +14,28 @@ from controllers.walking import RouteParams, route_program
 from newtonjax.models._biped import biped_spec
 
 
-@pytest.fixture(scope="module")
-def route():
-    model = nj.build_model(biped_spec(stairs=dict(start=1.0, steps=3, rise=0.15, run=0.30)))
+def _route(start):
+    model = nj.build_model(biped_spec(stairs=dict(start=start, steps=3, rise=0.15, run=0.30)))
     program = route_program(model)
     params = RouteParams()
     return program, params, jax.jit(program.evaluate), program.init_state(params)
+
+
+@pytest.fixture(scope="module")
+def route():
+    """The figure standing with the first step's edge 0.35 m ahead: its next walking step
+    (0.25 m from the front heel) would land on the step."""
+    return _route(0.35)
+
+
+@pytest.fixture(scope="module")
+def far(route):
+    """The same figure 3 m further back (the same compiled evaluation): its next step
+    lands on the flat."""
+    program, params, evaluate, st0 = route
+    b = st0.bodies
+    back = dataclasses.replace(b, pos=b.pos.at[:, 0].add(-3.0))
+    return program, params, evaluate, dataclasses.replace(st0, bodies=back)
 
 
 def _with_machine(program, state, machine, name):
@@ -81,3 +97,12 @@ def test_each_algorithm_reads_its_own_parameters(route):
     # The climb's torso term carries ClimbParams.w_torso, not the walk's.
     k = [i for i, n in enumerate(slots) if n.startswith("climb/torso-orientation")]
     assert w[k[0]] == params.climb.w_torso != params.walk.w_torso
+
+
+def test_walk_done_without_a_step_up_ahead_keeps_walking_control(far):
+    # The walk ends (DONE) at a drop too, where the route does not hand over: the figure
+    # stays standing under the walk's double-support equations.
+    program, params, evaluate, st0 = far
+    st = evaluate(_with_machine(program, evaluate(st0, params), "walk/walk", "DONE"), params)
+    assert _states(program, st) == {"route": "WALK", "walk/walk": "DONE", "climb/walk": "START"}
+    assert _on(program, st, "walk/") and not _on(program, st, "climb/")
