@@ -347,10 +347,10 @@ def walking_controller(model: Model, *, climb: bool = False, until: str | None =
             def fn(c):
                 _, up, moved = _next_step(model, c.inst, r, c.params)
                 if until == "stairs":  # the ground a step ahead is not where the front foot stands
-                    return moved | (jnp.abs(up) > 0.02)
+                    return moved | jnp.any(jnp.abs(up) > 0.02)
                 rear = Point(f"{r.stance}_foot", heels[r.stance]).value(c.inst)
                 front = Point(f"{r.swing}_foot", heels[r.swing]).value(c.inst)
-                return (jnp.abs(front[2] - rear[2]) < 0.02) & ~moved & (jnp.abs(up) < 0.02)
+                return (jnp.abs(front[2] - rear[2]) < 0.02) & ~moved & jnp.all(jnp.abs(up) < 0.02)
             return fn
         done = ready & A.per_binding(end, f"until-{until}")
         for s in ("DOUBLE-SUPPORT", "TOE-OFF"):  # before the next swing, so it wins when both hold
@@ -384,12 +384,15 @@ def walking_controller(model: Model, *, climb: bool = False, until: str | None =
 def _next_step(model: Model, inst, r, p):
     """Where the next swing (of the rear foot `r.stance`, from the front one `r.swing`) would
     land, from where the front foot stands: the foothold's x, how much higher the ground is
-    there than the front heel, and whether a step's edge moved the foothold."""
+    than the front heel under the landed foot's heel, middle and toe (3,), and whether a
+    step's edge moved the foothold. (A toe over the end of a landing, with the heel on it,
+    leaves the foot unable to settle flat: the whole foot is checked, not its middle.)"""
     ground, foot_len = _Ground(model), _foot_length(model)
     front = Point(f"{r.swing}_foot", _heel(model, r.swing)).value(inst)
     want = front[0] + p.step_length
     x = ground.foothold(want, front[1], foot_len, p.edge_margin)
-    return x, ground.height(x + 0.5 * foot_len, front[1]) - front[2], x != want
+    up = jnp.stack([ground.height(x + k * foot_len, front[1]) for k in (0.0, 0.5, 1.0)]) - front[2]
+    return x, up, x != want
 
 
 class _RampedHeight(LinearEquation):
@@ -513,7 +516,7 @@ def route_controller(model: Model) -> A.Controller:
     ctl.include(walking_controller(model, climb=True, until="level"), "climb/", within=("route", "CLIMB"),
                 params=lambda p: p.climb)
     def rising(r):  # the walk stopped before a step up (not at a drop, where it stays standing)
-        return lambda c: _next_step(model, c.inst, r, c.params.walk)[1] > 0.02
+        return lambda c: jnp.any(_next_step(model, c.inst, r, c.params.walk)[1] > 0.02)
     route.transition("WALK", "CLIMB", A.in_state("walk/walk", "DONE") & A.per_binding(rising, "step-up-ahead"),
                      [A.swap_roles()])
     route.transition("CLIMB", "WALK", A.in_state("climb/walk", "DONE"), [A.swap_roles()])
