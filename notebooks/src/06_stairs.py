@@ -210,3 +210,27 @@ heels_end = [point_path(f"{side}_foot")[-1, 2] for side in ("left", "right")]
 print("heels end at z =", np.round(heels_end, 3), "m")
 assert min(heels_end) > (STAIRS["steps"] if FULL else 2) * rise - 0.01
 display(Image(filename=str(OUT / "summary.png")))
+
+# %% [markdown]
+# ## Walking to the stairs, climbing, walking on
+#
+# The climbing algorithm above starts at the foot of the staircase. To combine it with the
+# walking algorithm, `controllers.walking.route_program` includes both under a
+# higher-level machine `route` (`Controller.include`), each reading its own part of
+# `RouteParams`. The walk ends when its next step would land on a step. The climb runs
+# from there and ends once both feet stand on the top. Then the walk takes over again.
+# Every hand-over is decided by the world state. Run it from the command line (it takes
+# several minutes on 2 cores):
+#
+# ```bash
+# newtonjax walk --stairs-at 1.5 --steps 8 --seconds 85 --out out/route
+# ```
+#
+# Its machines are listed here without running it:
+
+# %%
+from controllers.walking import route_program  # noqa: E402
+
+route = route_program(model)
+for m in route.machines:
+    print(f"{m.name:<12} active in {m.active_in}  states {m.states}")
