@@ -106,3 +106,19 @@ def test_walk_done_without_a_step_up_ahead_keeps_walking_control(far):
     st = evaluate(_with_machine(program, evaluate(st0, params), "walk/walk", "DONE"), params)
     assert _states(program, st) == {"route": "WALK", "walk/walk": "DONE", "climb/walk": "START"}
     assert _on(program, st, "walk/") and not _on(program, st, "climb/")
+
+
+def test_route_parameters_as_dotted_names():
+    from controllers.biped_run import ParamsError, apply_overrides, params_to_dict
+
+    base = RouteParams()
+    flat = params_to_dict(base)
+    assert flat["walk.launch_time"] == 2.0 and flat["climb.lift_first"] == base.climb.lift_first
+    assert len(flat) == len(params_to_dict(base.walk)) + len(params_to_dict(base.climb))
+    p = apply_overrides({"climb.step_length": 0.31, "walk.torso_horizon": 0.5}, base)
+    assert p.climb.step_length == 0.31 and p.walk.step_length == base.walk.step_length
+    assert p.walk.torso_horizon == 0.5 and type(p.climb) is type(base.climb)
+    # Round trip: what params.json holds is a valid --params file.
+    assert params_to_dict(apply_overrides(params_to_dict(p), base)) == params_to_dict(p)
+    with pytest.raises(ParamsError, match=r"unknown parameter 'time_in_air'; did you mean 'walk.time_in_air'"):
+        apply_overrides({"time_in_air": 0.4}, base)
