@@ -74,12 +74,8 @@ class ScopedContext:
         self.params = scope.lens(ctx.params)
         self.inst = _lensed_inst(ctx.inst, scope.lens)
 
-    def __getattr__(self, name):  # state, roles, touchdown, control, time_in_state, _program ...
+    def __getattr__(self, name):  # t, state, roles, touchdown, control, time_in_state, _program ...
         return getattr(self._ctx, name)
-
-    @property
-    def t(self):
-        return self._ctx.t
 
     def var(self, name):
         return self._ctx.var(self._scope.prefix + name)

@@ -69,13 +69,17 @@ class ParamsError(ValueError):
 
 # --- parameters ---------------------------------------------------------------------------
 
-ALGORITHMS = ("walk", "climb", "route")
+# Each algorithm's program builder and parameter class.
+_ALGORITHMS = {"walk": (walking.walking_program, walking.WalkParams),
+               "climb": (walking.climbing_program, walking.ClimbParams),
+               "route": (walking.route_program, walking.RouteParams)}
+ALGORITHMS = tuple(_ALGORITHMS)
 
 
 def params_class(algorithm: str = "walk"):
     """The parameter class of an algorithm: `WalkParams`, `ClimbParams` ("climb") or
     `RouteParams` ("route": walk, climb the stairs, walk on)."""
-    return {"climb": walking.ClimbParams, "route": walking.RouteParams}.get(algorithm, walking.WalkParams)
+    return _ALGORITHMS.get(algorithm, _ALGORITHMS["walk"])[1]
 
 
 def _fields(params) -> tuple[str, ...]:
@@ -216,12 +220,9 @@ def setup(stairs=None, algorithm: str = "walk"):
             from newtonjax.models._biped import biped_spec
 
             model = nj.build_model(biped_spec(stairs=stairs))
-        program = _PROGRAMS[algorithm](model)
+        program = _ALGORITHMS[algorithm][0](model)
         _SETUPS[key] = (model, program)
     return _SETUPS[key]
-
-
-_PROGRAMS = {"walk": walking.walking_program, "climb": walking.climbing_program, "route": walking.route_program}
 
 
 def parse_push(text: str, default_body: str = "torso") -> tuple:
@@ -628,7 +629,7 @@ def run_walk(seconds: float = 20.0, params=None, out=None, pushes: Sequence = ()
     metrics = gait_metrics(model, traj, machine, names, stats["wall_time"], run_time=stats["run_time"],
                            compile_time=stats["compile_time"], pushes=pushes,
                            fall_height=getattr(params, "fall_height", getattr(getattr(params, "walk", None), "fall_height", None)))
-    metrics.update(algorithm=algorithm, program=_PROGRAMS[algorithm].__name__,
+    metrics.update(algorithm=algorithm, program=_ALGORITHMS[algorithm][0].__name__,
                    model=model.name, stairs=stairs, chunk=stats["chunk"], params=params_to_dict(params),
                    seconds_requested=n_steps * dt, diverged=diverged is not None,
                    divergence=str(diverged) if diverged is not None else None,
