@@ -648,6 +648,8 @@ class Program:
                 for a in tr.actions:
                     if a.kind in ("add_equation", "set_data"):
                         self._check_data(m, tr, a)
+        self._slot_map = _copy_map(self._instances, slot)
+        self._cost_map = _copy_map(self._cost_instances, c)
         self._subs = {i: [j for j, s in enumerate(self.machines) if s.active_in is not None
                           and s.active_in[0] == m.name] for i, m in enumerate(self.machines)}
 
@@ -725,16 +727,12 @@ class Program:
     def _sync(self, state):
         """Physical slot masks and cost weights from the logical ones and the binding."""
         c = state.control
-        slot_active = state.slot_active
-        for i, copies in enumerate(self._instances):
-            for k, s in enumerate(copies):
-                on = c.active[i] & ((c.binding == k) if len(copies) > 1 else True)
-                slot_active = slot_active.at[s].set(on)
-        cost = state.cost_weight
-        for i, copies in enumerate(self._cost_instances):
-            for k, s in enumerate(copies):
-                w = jnp.where((c.binding == k) if len(copies) > 1 else True, c.cost[i], 0.0)
-                cost = cost.at[s].set(w)
+        # One gather and one compare per table (per slot: its logical equation and the
+        # binding its copy is for, -1 for an equation without roles).
+        lg, bd = self._slot_map
+        slot_active = c.active[lg] & ((bd < 0) | (bd == c.binding))
+        lg, bd = self._cost_map
+        cost = jnp.where((bd < 0) | (bd == c.binding), c.cost[lg], 0.0)
         return dataclasses.replace(state, slot_active=slot_active, cost_weight=cost)
 
     # -- evaluation --
@@ -751,12 +749,12 @@ class Program:
                 old = data[s]
                 if action.kind == "set_weight":
                     w = _value(action.data[0][1], ctx)
-                    weight = weight.at[s].set(jnp.where(fire, w, weight[s]))
+                    weight = _put(weight, s, w, fire)
                     continue
                 new = dict(old)
                 for key, value in action.data:
                     if key == "weight" and "weight" not in old:  # a loose equation's weight
-                        weight = weight.at[s].set(jnp.where(fire, jnp.asarray(_value(value, ctx), float), weight[s]))
+                        weight = _put(weight, s, jnp.asarray(_value(value, ctx), float), fire)
                         continue
                     v = jnp.asarray(_value(value, ctx), float)
                     try:
@@ -769,19 +767,19 @@ class Program:
                 data[s] = jax.tree.map(lambda a, b: jnp.where(fire, a, b), new, old)
             state = dataclasses.replace(state, slot_data=tuple(data), slot_weight=weight)
             if action.kind == "add_equation":
-                c = dataclasses.replace(c, active=c.active.at[i].set(c.active[i] | fire))
+                c = dataclasses.replace(c, active=_put(c.active, i, True, fire))
         elif action.kind == "remove_equation":
             for n in action.extra:
                 i = self._logical_index(n)
-                c = dataclasses.replace(c, active=c.active.at[i].set(c.active[i] & ~fire))
+                c = dataclasses.replace(c, active=_put(c.active, i, False, fire))
         elif action.kind == "add_quadratic":
             i = self.cost_logical.index(action.name)
             w = jnp.asarray(_value(action.data[0][1], ctx_for(None)), float)
-            c = dataclasses.replace(c, cost=c.cost.at[i].set(jnp.where(fire, w, c.cost[i])))
+            c = dataclasses.replace(c, cost=_put(c.cost, i, w, fire))
         elif action.kind == "remove_quadratic":
             for n in action.extra:
                 i = self.cost_logical.index(n)
-                c = dataclasses.replace(c, cost=c.cost.at[i].set(jnp.where(fire, 0.0, c.cost[i])))
+                c = dataclasses.replace(c, cost=_put(c.cost, i, 0.0, fire))
         elif action.kind == "swap_roles":
             c = dataclasses.replace(c, binding=jnp.where(fire, (c.binding + 1) % len(self.bindings), c.binding))
         elif action.kind == "set_roles":
@@ -789,7 +787,7 @@ class Program:
         elif action.kind == "set_var":
             j = self._var_index(action.name)
             v = jnp.asarray(_value(action.data[0][1], ctx_for(None)), float)
-            c = dataclasses.replace(c, vars=c.vars.at[j].set(jnp.where(fire, v, c.vars[j])))
+            c = dataclasses.replace(c, vars=_put(c.vars, j, v, fire))
         elif action.kind in ("hold", "lift"):
             masks = []
             for r in self.bindings:
@@ -818,13 +816,13 @@ class Program:
             for n in mine:
                 if n.startswith("cost:"):
                     k = self.cost_logical.index(n[5:])
-                    cost = cost.at[k].set(jnp.where(stop, 0.0, cost[k]))
+                    cost = _put(cost, k, 0.0, stop)
                 else:
                     k = self._logical_index(n)
-                    active = active.at[k].set(active[k] & ~stop)
+                    active = _put(active, k, False, stop)
             c = dataclasses.replace(c, active=active, cost=cost,
-                                    machine=c.machine.at[j].set(jnp.where(stop, sub.state_index(sub.initial), c.machine[j])),
-                                    entered=c.entered.at[j].set(jnp.where(stop, state.t, c.entered[j])))
+                                    machine=_put(c.machine, j, sub.state_index(sub.initial), stop),
+                                    entered=_put(c.entered, j, state.t, stop))
             state = dataclasses.replace(state, control=c)
             state = self._leave(state, j, stop)
             c = state.control
@@ -838,7 +836,7 @@ class Program:
             if sub.active_in[1] == dst:
                 c = state.control
                 state = dataclasses.replace(state, control=dataclasses.replace(
-                    c, entered=c.entered.at[j].set(jnp.where(fire, state.t, c.entered[j]))))
+                    c, entered=_put(c.entered, j, state.t, fire)))
                 state = self._enter(state, j, sub.initial, fire)
         return state
 
@@ -869,8 +867,8 @@ class Program:
                     state = self._apply(state, lambda r, _s=state: ctx_for(r, _s), a, fire)
                 c = state.control
                 state = dataclasses.replace(state, control=dataclasses.replace(
-                    c, machine=c.machine.at[i].set(jnp.where(fire, m.state_index(tr.dst), c.machine[i])),
-                    entered=c.entered.at[i].set(jnp.where(fire, state.t, c.entered[i])),
+                    c, machine=_put(c.machine, i, m.state_index(tr.dst), fire),
+                    entered=_put(c.entered, i, state.t, fire),
                     transitions=c.transitions + fire.astype(jnp.int32)))
                 state = self._enter(state, i, tr.dst, fire)
                 done = done | fire
@@ -934,6 +932,27 @@ def _rollout(program, state, n_steps, dt, params, pushes=()):
     first = _record(model, eqs, state, None)
     traj = Trajectory(**{k: jnp.concatenate([jnp.asarray(first[k])[None], recs[k]]) for k in first})
     return final, traj, jnp.concatenate([state.control.machine[None], machine])
+
+
+def _copy_map(instances, n):
+    """Per physical slot (or cost term) of `n`: its logical index and the binding its
+    copy is for (-1 for one without roles), as numpy arrays."""
+    logical, binding = np.zeros(n, int), np.full(n, -1, int)
+    for i, copies in enumerate(instances):
+        for k, s in enumerate(copies):
+            logical[s] = i
+            binding[s] = k if len(copies) > 1 else -1
+    return logical, binding
+
+
+def _put(a, i, value, where):
+    """`a` with entry `i` (static) set to `value` where `where` holds. A select against a
+    constant one-hot mask: XLA fuses a run of these into one loop, where a run of
+    `.at[i].set` is one dynamic-update-slice (and a copy) each, and the per-operation
+    cost of those dominated the walking step on the CPU."""
+    hot = np.zeros(a.shape[0], bool)
+    hot[i] = True
+    return jnp.where(hot & where, jnp.asarray(value, a.dtype), a)
 
 
 def _value(v, ctx):

@@ -69,42 +69,69 @@ def solve_contacts(model, equations, state, params, dt, *, impulse=False, vn_tar
     hold = None if impulse or state.contact_hold is None else state.contact_hold
 
     def run(mode, sdir, engage=True):
-        A, b = mode_rows(geom, mode, sdir, kin_y, rhs_y, fsel)
-        held = jnp.einsum("k,kjy->y", (mode == HOLD).astype(A.dtype), fsel)
-        sol = solve_rows(prep, A.reshape(3 * k, -1), b.reshape(3 * k), jnp.ones(3 * k), free=1.0 - held)
-        v_after = point_velocity_after(geom, sol.acc, h, model)
-        new_mode, new_sdir = update_modes(geom, mode, sdir, _contact_forces(model, layout, sol.x), v_after,
-                                          engage, hold)
-        if hold is not None:
-            failed = (mode == HOLD) & (sol.residual > HOLD_RESIDUAL)
-            new_mode = jnp.where(failed, OFF, new_mode)
-        return sol, new_mode, new_sdir
+        return _pass(model, layout, prep, kin_y, rhs_y, fsel, geom, hold, mode, sdir, h, engage)
 
-    # Every pass is one traced solve inside the scan (compile time is paid once); passes
-    # after the modes settle are skipped by the cond. The first pass always runs.
-    blank = Solution(x=jnp.zeros(layout.n_x), acc=jnp.zeros((model.n_bodies, 6)), residual=jnp.asarray(0.0))
-
-    def one_pass(carry, i):
-        sol, mode, nxt, nsdir, started = carry
-        settled = started & jnp.all(nxt == mode)
-
-        def again(_):
-            # The update after the next-to-last passes may only take constraint away.
-            s2, n2, d2 = run(nxt, nsdir, engage=i < N_PASSES - N_RELEASE_ONLY - 1)
-            return s2, nxt, n2, d2, jnp.asarray(True)
-
-        return jax.lax.cond(settled, lambda _: carry, again, None), None
-
-    init = (blank, state.contact_mode, state.contact_mode, state.contact_dir, jnp.asarray(False))
+    # The first two passes always run (most steps settle in them: the first pass's modes
+    # come back unchanged, or a HOLD retried as STICK goes back to HOLD). If they do not
+    # settle, a `while_loop` finds the modes the passes settle on, without gradients (the
+    # modes are discrete), and one more solve under those modes, with the sliding
+    # directions that pass used, gives the solution and its derivatives. (A scan over the
+    # worst-case number of passes, each skipped by a cond once settled, cost a copy of its
+    # carry per pass and per step, which dominated the walking step.)
     # After the engaging passes, release-only passes run until nothing changes: each one
     # moves a contact one way along stick -> slide -> hold -> off (release, slide, drop a
     # HOLD the torques could not keep), so 3 n_contacts + 1 of them always suffice, and a
-    # step never integrates a solution
-    # whose contacts pull. (The scan's body is traced once, whatever its length.)
+    # step never integrates a solution whose contacts pull.
     n_passes = N_PASSES + 3 * model.n_contacts + 1
-    (sol, mode, nxt, nsdir, _), _ = jax.lax.scan(one_pass, init, jnp.arange(n_passes))
+
+    def engages(i):  # the update after the next-to-last passes may only take constraint away
+        return i < N_PASSES - N_RELEASE_ONLY - 1
+
+    mode0 = state.contact_mode
+    sol0, nxt0, nsdir0 = run(mode0, state.contact_dir)
+
+    def search(nxt1, nsdir1):
+        frozen = jax.lax.stop_gradient((prep, kin_y, rhs_y, fsel, geom, h))
+
+        def one(carry):
+            i, _, _, nxt, nsdir = carry
+            _, n2, d2 = _pass(model, layout, *frozen[:5], hold, nxt, nsdir, frozen[5], engages(i))
+            return i + 1, nxt, nsdir, n2, d2
+
+        def unsettled(carry):
+            i, mode, _, nxt, _ = carry
+            return (i < n_passes) & jnp.any(nxt != mode)
+
+        start = jax.lax.stop_gradient((jnp.int32(2), nxt0, nsdir0, nxt1, nsdir1))
+        i, mode, sdir, _, _ = jax.lax.while_loop(unsettled, one, start)
+        # The pass at index 2 used the second pass's directions: keep their derivatives.
+        sdir = jnp.where(i == 3, nsdir1, sdir)
+        sol, nxt, nsdir = run(mode, sdir, engages(i - 1))
+        return sol, mode, nxt, nsdir
+
+    def second(_):
+        sol1, nxt1, nsdir1 = run(nxt0, nsdir0, engages(1))
+        return jax.lax.cond(jnp.all(nxt1 == nxt0), lambda _: (sol1, nxt0, nxt1, nsdir1),
+                            lambda _: search(nxt1, nsdir1), None)
+
+    sol, mode, nxt, nsdir = jax.lax.cond(jnp.all(nxt0 == mode0), lambda _: (sol0, mode0, nxt0, nsdir0), second, None)
     settled = jnp.all(nxt == mode)
     return sol, inst, geom, jnp.where(settled, mode, nxt), nsdir, settled
+
+
+def _pass(model, layout, prep, kin_y, rhs_y, fsel, geom, hold, mode, sdir, h, engage):
+    """One active-set pass: solve under `mode` (sliding along `sdir`), then update the modes.
+    Returns `(sol, new_mode, new_sdir)`."""
+    k = model.n_contacts
+    A, b = mode_rows(geom, mode, sdir, kin_y, rhs_y, fsel)
+    held = jnp.einsum("k,kjy->y", (mode == HOLD).astype(A.dtype), fsel)
+    sol = solve_rows(prep, A.reshape(3 * k, -1), b.reshape(3 * k), jnp.ones(3 * k), free=1.0 - held)
+    v_after = point_velocity_after(geom, sol.acc, h, model)
+    new_mode, new_sdir = update_modes(geom, mode, sdir, _contact_forces(model, layout, sol.x), v_after, engage, hold)
+    if hold is not None:
+        failed = (mode == HOLD) & (sol.residual > HOLD_RESIDUAL)
+        new_mode = jnp.where(failed, OFF, new_mode)
+    return sol, new_mode, new_sdir
 
 
 def _distances(model, bodies):
