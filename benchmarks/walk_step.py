@@ -8,6 +8,10 @@ alternately against each checkout, on the same machine, so that drifting load hi
     for d in ../old ../new ../old ../new; do
         OPENBLAS_NUM_THREADS=1 PYTHONPATH=$d .venv/bin/python benchmarks/walk_step.py $d
     done
+
+With `--vmap B` it times instead one `jax.vmap` of the rollout over B parameter sets
+(`step_length` from 0.2 to 0.3 m) for 100 steps from the start, and prints member-steps
+per second and one member's final pelvis x.
 """
 
 import os
@@ -19,7 +23,10 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 _here = os.path.dirname(os.path.abspath(__file__))
 sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _here]
 
+import dataclasses  # noqa: E402
+
 import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
 
 import newtonjax as nj  # noqa: E402
 from controllers.walking import WalkParams, walking_program  # noqa: E402
@@ -43,5 +50,33 @@ def main(label: str = "") -> None:
           f"pelvis x {float(st2.bodies.pos[0, 0]):.12f}; modes {st2.contact_mode.tolist()}")
 
 
+def batched(label: str, b: int, n: int = 100) -> None:
+    """Time a vmapped rollout of `b` members (see the module docstring)."""
+    model = nj.load_model("biped")
+    prog = walking_program(model)
+    p = WalkParams()
+    st = prog.init_state(p)
+    batch = jax.tree.map(lambda v: jnp.broadcast_to(v, (b,)), p)
+    batch = dataclasses.replace(batch, step_length=jnp.linspace(0.2, 0.3, b))
+    fn = jax.jit(jax.vmap(lambda q: prog.rollout(st, n, 1e-3, q)[0].bodies.pos))
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn(batch))
+    first = time.perf_counter() - t0
+    runs = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(fn(batch))
+        runs.append(time.perf_counter() - t0)
+    print(f"{label} vmap x{b}, {n} steps: compile+run {first:.1f} s; run {min(runs):.2f} s "
+          f"({n * b / min(runs):.0f} member-steps/s); member 3 pelvis x {float(out[3, 0, 0]):.15f}")
+
+
 if __name__ == "__main__":
-    main(sys.argv[1] if len(sys.argv) > 1 else "")
+    args = sys.argv[1:]
+    if "--vmap" in args:
+        i = args.index("--vmap")
+        size = int(args[i + 1])
+        del args[i: i + 2]
+        batched(args[0] if args else "", size)
+    else:
+        main(args[0] if args else "")

@@ -39,10 +39,10 @@ def evaluate_batch(objective: Objective, space: ParamSpace, z_batch, *, devices=
     `loop` says how the batch is run: "vmap" (one batched rollout), "map" (`jax.lax.map`:
     the rollouts one after another, in one compiled loop) or "auto" (the default: "vmap"
     when the batch is sharded or on an accelerator, "map" on a single CPU device). Under
-    vmap every `lax.cond` of the step (contact passes that settled, the event branch)
-    runs both of its branches for every member, which on one CPU device made the walking
-    rollout 16x slower per member than a single run (`benchmarks/run.py`, section vmap);
-    `lax.map` keeps the skips.
+    vmap every `lax.cond` of the step (the event branch, the contact passes beyond the
+    second) runs both of its branches for every member, which on one CPU device leaves
+    the vmapped walking rollout 2-3x slower per member-step than `lax.map`, which keeps
+    the skips (`benchmarks/results_vmap.md`).
 
     **Returns:** `(losses (B,), {metric: (B,)})` as JAX arrays (sharded like the batch)."""
     if loop not in LOOPS:
