@@ -24,7 +24,7 @@ from ._contact import (EDGE_FAR, HOLD, OFF, SPEED_TOL, STICK, TOUCH_TOL, contact
                        contact_kinematic_rows, force_selector, mode_rows, point_velocity_after, update_modes)
 from ._integrate import advance
 from ._kinematics import BodyState, kinematics
-from ._solve import Solution, prepare, solve_rows
+from ._solve import prepare, solve_rows
 
 N_PASSES = 6
 N_RELEASE_ONLY = 2  # the last passes only release contacts or let them slide
@@ -68,8 +68,11 @@ def solve_contacts(model, equations, state, params, dt, *, impulse=False, vn_tar
 
     hold = None if impulse or state.contact_hold is None else state.contact_hold
 
+    # What every pass reads besides the modes (frozen for the search below).
+    fixed = (prep, kin_y, rhs_y, fsel, geom, h)
+
     def run(mode, sdir, engage=True):
-        return _pass(model, layout, prep, kin_y, rhs_y, fsel, geom, hold, mode, sdir, h, engage)
+        return _pass(model, layout, fixed, hold, mode, sdir, engage)
 
     # The first two passes always run (most steps settle in them: the first pass's modes
     # come back unchanged, or a HOLD retried as STICK goes back to HOLD). If they do not
@@ -91,11 +94,11 @@ def solve_contacts(model, equations, state, params, dt, *, impulse=False, vn_tar
     sol0, nxt0, nsdir0 = run(mode0, state.contact_dir)
 
     def search(nxt1, nsdir1):
-        frozen = jax.lax.stop_gradient((prep, kin_y, rhs_y, fsel, geom, h))
+        frozen = jax.lax.stop_gradient(fixed)
 
         def one(carry):
             i, _, _, nxt, nsdir = carry
-            _, n2, d2 = _pass(model, layout, *frozen[:5], hold, nxt, nsdir, frozen[5], engages(i))
+            _, n2, d2 = _pass(model, layout, frozen, hold, nxt, nsdir, engages(i))
             return i + 1, nxt, nsdir, n2, d2
 
         def unsettled(carry):
@@ -119,9 +122,11 @@ def solve_contacts(model, equations, state, params, dt, *, impulse=False, vn_tar
     return sol, inst, geom, jnp.where(settled, mode, nxt), nsdir, settled
 
 
-def _pass(model, layout, prep, kin_y, rhs_y, fsel, geom, hold, mode, sdir, h, engage):
+def _pass(model, layout, fixed, hold, mode, sdir, engage):
     """One active-set pass: solve under `mode` (sliding along `sdir`), then update the modes.
+    `fixed` = `(prep, kin_y, rhs_y, fsel, geom, h)`, what the passes of a step share.
     Returns `(sol, new_mode, new_sdir)`."""
+    prep, kin_y, rhs_y, fsel, geom, h = fixed
     k = model.n_contacts
     A, b = mode_rows(geom, mode, sdir, kin_y, rhs_y, fsel)
     held = jnp.einsum("k,kjy->y", (mode == HOLD).astype(A.dtype), fsel)
