@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._assembly import assemble, make_instant
-from ._contact import (EDGE_FAR, HOLD, OFF, SPEED_TOL, STICK, TOUCH_TOL, contact_geometry,
+from ._contact import (EDGE_FAR, HOLD, OFF, SLIDE, SPEED_TOL, STICK, TOUCH_TOL, contact_geometry,
                        contact_kinematic_rows, force_selector, mode_rows, point_velocity_after, update_modes)
 from ._integrate import advance
 from ._kinematics import BodyState, kinematics
@@ -93,20 +93,26 @@ def solve_contacts(model, equations, state, params, dt, *, impulse=False, vn_tar
     mode0 = state.contact_mode
     sol0, nxt0, nsdir0 = run(mode0, state.contact_dir)
 
-    def search(nxt1, nsdir1):
+    def search(sol1, nxt1, nsdir1):
         frozen = jax.lax.stop_gradient(fixed)
 
         def one(carry):
-            i, _, _, nxt, nsdir = carry
-            _, n2, d2 = _pass(model, layout, frozen, hold, nxt, nsdir, engages(i))
-            return i + 1, nxt, nsdir, n2, d2
+            i, _, _, nxt, nsdir, memo = carry
+            # Passes that flip between two mode sets solve the same rows again two passes
+            # later (same modes, same directions where a slot slides): reuse that solution.
+            m2, d2, s2, m1, d1, s1 = memo
+            same = jnp.all(nxt == m2) & jnp.all((nxt != SLIDE) | jnp.all(nsdir == d2, -1))
+            sol = jax.lax.cond(same, lambda _: s2, lambda _: _solve_pass(model, frozen, nxt, nsdir), None)
+            n2, dn = _update_pass(model, layout, frozen, hold, nxt, nsdir, engages(i), sol)
+            return i + 1, nxt, nsdir, n2, dn, (m1, d1, s1, nxt, nsdir, sol)
 
         def unsettled(carry):
-            i, mode, _, nxt, _ = carry
+            i, mode, _, nxt, _, _ = carry
             return (i < n_passes) & jnp.any(nxt != mode)
 
-        start = jax.lax.stop_gradient((jnp.int32(2), nxt0, nsdir0, nxt1, nsdir1))
-        i, mode, sdir, _, _ = jax.lax.while_loop(unsettled, one, start)
+        memo = (mode0, state.contact_dir, sol0, nxt0, nsdir0, sol1)
+        start = jax.lax.stop_gradient((jnp.int32(2), nxt0, nsdir0, nxt1, nsdir1, memo))
+        i, mode, sdir, _, _, _ = jax.lax.while_loop(unsettled, one, start)
         # The pass at index 2 used the second pass's directions: keep their derivatives.
         sdir = jnp.where(i == 3, nsdir1, sdir)
         sol, nxt, nsdir = run(mode, sdir, engages(i - 1))
@@ -115,7 +121,7 @@ def solve_contacts(model, equations, state, params, dt, *, impulse=False, vn_tar
     def second(_):
         sol1, nxt1, nsdir1 = run(nxt0, nsdir0, engages(1))
         return jax.lax.cond(jnp.all(nxt1 == nxt0), lambda _: (sol1, nxt0, nxt1, nsdir1),
-                            lambda _: search(nxt1, nsdir1), None)
+                            lambda _: search(sol1, nxt1, nsdir1), None)
 
     sol, mode, nxt, nsdir = jax.lax.cond(jnp.all(nxt0 == mode0), lambda _: (sol0, mode0, nxt0, nsdir0), second, None)
     settled = jnp.all(nxt == mode)
@@ -126,17 +132,29 @@ def _pass(model, layout, fixed, hold, mode, sdir, engage):
     """One active-set pass: solve under `mode` (sliding along `sdir`), then update the modes.
     `fixed` = `(prep, kin_y, rhs_y, fsel, geom, h)`, what the passes of a step share.
     Returns `(sol, new_mode, new_sdir)`."""
+    sol = _solve_pass(model, fixed, mode, sdir)
+    new_mode, new_sdir = _update_pass(model, layout, fixed, hold, mode, sdir, engage, sol)
+    return sol, new_mode, new_sdir
+
+
+def _solve_pass(model, fixed, mode, sdir):
+    """The solve of a pass (`_pass`)."""
     prep, kin_y, rhs_y, fsel, geom, h = fixed
     k = model.n_contacts
     A, b = mode_rows(geom, mode, sdir, kin_y, rhs_y, fsel)
     held = jnp.einsum("k,kjy->y", (mode == HOLD).astype(A.dtype), fsel)
-    sol = solve_rows(prep, A.reshape(3 * k, -1), b.reshape(3 * k), jnp.ones(3 * k), free=1.0 - held)
+    return solve_rows(prep, A.reshape(3 * k, -1), b.reshape(3 * k), jnp.ones(3 * k), free=1.0 - held)
+
+
+def _update_pass(model, layout, fixed, hold, mode, sdir, engage, sol):
+    """The modes after a pass that solved `sol` under `mode` (`_pass`)."""
+    _, _, _, _, geom, h = fixed
     v_after = point_velocity_after(geom, sol.acc, h, model)
     new_mode, new_sdir = update_modes(geom, mode, sdir, _contact_forces(model, layout, sol.x), v_after, engage, hold)
     if hold is not None:
         failed = (mode == HOLD) & (sol.residual > HOLD_RESIDUAL)
         new_mode = jnp.where(failed, OFF, new_mode)
-    return sol, new_mode, new_sdir
+    return new_mode, new_sdir
 
 
 def _distances(model, bodies):
