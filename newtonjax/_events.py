@@ -112,10 +112,13 @@ def solve_contacts(model, equations, state, params, dt, *, impulse=False, vn_tar
 
         memo = (mode0, state.contact_dir, sol0, nxt0, nsdir0, sol1)
         start = jax.lax.stop_gradient((jnp.int32(2), nxt0, nsdir0, nxt1, nsdir1, memo))
-        i, mode, sdir, _, _, _ = jax.lax.while_loop(unsettled, one, start)
+        i, mode, sdir, _, _, memo = jax.lax.while_loop(unsettled, one, start)
         # The pass at index 2 used the second pass's directions: keep their derivatives.
         sdir = jnp.where(i == 3, nsdir1, sdir)
-        sol, nxt, nsdir = run(mode, sdir, engages(i - 1))
+        # The last pass solved under the settled modes (`memo[5]`); its derivatives come
+        # from that solve differentiated again, which only runs under differentiation.
+        sol = _settled_solve(model, fixed, mode, sdir, memo[5])
+        nxt, nsdir = _update_pass(model, layout, fixed, hold, mode, sdir, engages(i - 1), sol)
         return sol, mode, nxt, nsdir
 
     def second(_):
@@ -135,6 +138,23 @@ def _pass(model, layout, fixed, hold, mode, sdir, engage):
     sol = _solve_pass(model, fixed, mode, sdir)
     new_mode, new_sdir = _update_pass(model, layout, fixed, hold, mode, sdir, engage, sol)
     return sol, new_mode, new_sdir
+
+
+def _settled_solve(model, fixed, mode, sdir, found):
+    """The solution `found` (no derivatives) of the rows of `(fixed, mode, sdir)`, with the
+    derivatives of that solve: forward-only runs take `found` as it is, and only
+    differentiation (forward or reverse) runs the solve again, for its tangents."""
+
+    @jax.custom_jvp
+    def solution(fixed, sdir, mode, found):
+        return found
+
+    @solution.defjvp
+    def _(primals, tangents):
+        fixed, sdir, mode, _ = primals
+        return jax.jvp(lambda fx, d: _solve_pass(model, fx, mode, d), (fixed, sdir), tangents[:2])
+
+    return solution(fixed, sdir, mode, found)
 
 
 def _solve_pass(model, fixed, mode, sdir):
