@@ -77,10 +77,11 @@ def solve_contacts(model, equations, state, params, dt, *, impulse=False, vn_tar
     # The first two passes always run (most steps settle in them: the first pass's modes
     # come back unchanged, or a HOLD retried as STICK goes back to HOLD). If they do not
     # settle, a `while_loop` finds the modes the passes settle on, without gradients (the
-    # modes are discrete), and one more solve under those modes, with the sliding
-    # directions that pass used, gives the solution and its derivatives. (A scan over the
-    # worst-case number of passes, each skipped by a cond once settled, cost a copy of its
-    # carry per pass and per step, which dominated the walking step.)
+    # modes are discrete); its last solution is the step's, and under differentiation one
+    # more solve under those modes, with the sliding directions that pass used, gives its
+    # derivatives (`_settled_solve`). (A scan over the worst-case number of passes, each
+    # skipped by a cond once settled, cost a copy of its carry per pass and per step,
+    # which dominated the walking step.)
     # After the engaging passes, release-only passes run until nothing changes: each one
     # moves a contact one way along stick -> slide -> hold -> off (release, slide, drop a
     # HOLD the torques could not keep), so 3 n_contacts + 1 of them always suffice, and a
