@@ -42,18 +42,14 @@ def _contact_forces(model, layout, x):
     return x[c0: c0 + 3 * model.n_contacts].reshape(model.n_contacts, 3)
 
 
-def solve_contacts(model, equations, state, params, dt, *, impulse=False, vn_target=None):
-    """Solve with active-set passes over the contact modes.
-
-    **Returns:** `(sol, inst, geom, mode, sdir, settled)`: the solution with the modes it
-    was solved under, the instant's kinematics, the contact geometry, the modes for the
-    next step, the sliding directions, and whether the last pass changed nothing.
-    """
+def pass_inputs(model, equations, state, params, dt, *, impulse=False, vn_target=None):
+    """What every contact pass of one solve reads besides the modes: everything but the
+    contact rows is the same in every pass (the kinematics, the slots' rows, the cost, the
+    elimination of the accelerations, `prepare`). Returns `(inst, fixed)` with
+    `fixed = (prep, kin_y, rhs_y, fsel, geom, h)`: the contact rows over y when sticking,
+    their right-hand sides, the force columns' selector, the contact geometry, the step."""
     layout = equations.layout
     k, n_acc = model.n_contacts, 6 * model.n_bodies
-
-    # Everything but the contact rows is the same in every pass: the kinematics, the slots'
-    # rows, the cost, the elimination of the accelerations (`prepare`).
     inst = make_instant(model, equations, state, params)
     base = assemble(model, equations, state, params, inst=inst, dt=dt, impulse=impulse, vn_target=vn_target,
                     contacts=False)
@@ -65,11 +61,20 @@ def solve_contacts(model, equations, state, params, dt, *, impulse=False, vn_tar
     kin_y, rhs_y = kin_y.reshape(k, 3, -1), rhs_y.reshape(k, 3)
     # Contact forces are never pinned, so their columns over y are those over z.
     fsel = force_selector(model, kin_y.shape[-1], layout.contact_offset - n_acc)
+    return inst, (prep, kin_y, rhs_y, fsel, geom, h)
 
+
+def solve_contacts(model, equations, state, params, dt, *, impulse=False, vn_target=None):
+    """Solve with active-set passes over the contact modes.
+
+    **Returns:** `(sol, inst, geom, mode, sdir, settled)`: the solution with the modes it
+    was solved under, the instant's kinematics, the contact geometry, the modes for the
+    next step, the sliding directions, and whether the last pass changed nothing.
+    """
+    layout = equations.layout
+    inst, fixed = pass_inputs(model, equations, state, params, dt, impulse=impulse, vn_target=vn_target)
+    geom = fixed[4]
     hold = None if impulse or state.contact_hold is None else state.contact_hold
-
-    # What every pass reads besides the modes (frozen for the search below).
-    fixed = (prep, kin_y, rhs_y, fsel, geom, h)
 
     def run(mode, sdir, engage=True):
         return _pass(model, layout, fixed, hold, mode, sdir, engage)

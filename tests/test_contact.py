@@ -188,3 +188,38 @@ def test_box_pushed_off_a_table_pivots_on_the_table_edge():
     assert abs(float(final.bodies.pos[0, 2]) - 0.1) < 1e-4
     assert np.abs(np.asarray(final.bodies.vel)).max() < 1e-6
     assert z.min() > 0.1 - 1e-4  # never through the floor
+
+
+def test_the_settled_solve_returns_what_the_search_found_and_the_solves_derivatives():
+    # After the search loop, a step takes the loop's last solution as it is; only
+    # differentiation solves again, for the tangents (`_settled_solve`). A deliberately
+    # wrong `found` shows which is which: the value is `found`, the tangent the solve's.
+    from newtonjax._events import _settled_solve, _solve_pass, pass_inputs
+
+    model = nj.load_model("resting_box")
+    state, _ = nj.rollout(model, nj.init_state(model), 50, 1e-3)
+    eqs = nj.empty_equations(model)
+    mode, sdir = state.contact_mode, state.contact_dir
+    assert np.sum(np.asarray(mode) == STICK) == 4  # the four bottom corners
+
+    def fixed_at(v):  # the passes' inputs with the box moving sideways at v
+        st = eqx.tree_at(lambda s: s.bodies.vel, state, state.bodies.vel.at[0, 0].set(v))
+        return pass_inputs(model, eqs, st, None, 1e-3)[1]
+
+    def solved(v):
+        return _solve_pass(model, fixed_at(v), mode, sdir).x
+
+    wrong = jax.tree.map(lambda a: 2.0 * a + 1.0, _solve_pass(model, fixed_at(0.01), mode, sdir))
+
+    def settled(v):
+        return _settled_solve(model, fixed_at(v), mode, sdir, wrong).x
+
+    np.testing.assert_array_equal(np.asarray(jax.jit(settled)(0.01)), np.asarray(wrong.x))
+    x, dx = jax.jvp(settled, (0.01,), (1.0,))
+    x_ref, dx_ref = jax.jvp(solved, (0.01,), (1.0,))
+    np.testing.assert_array_equal(np.asarray(x), np.asarray(x_ref))
+    np.testing.assert_allclose(np.asarray(dx), np.asarray(dx_ref), rtol=1e-12, atol=1e-12)
+    assert np.abs(np.asarray(dx_ref)).max() > 1.0  # the friction forces do depend on v
+    g = jax.grad(lambda v: jnp.sum(settled(v)[-3:]))(0.01)
+    g_ref = jax.grad(lambda v: jnp.sum(solved(v)[-3:]))(0.01)
+    np.testing.assert_allclose(float(g), float(g_ref), rtol=1e-12)
