@@ -103,27 +103,27 @@ def solve_contacts(model, equations, state, params, dt, *, impulse=False, vn_tar
         frozen = jax.lax.stop_gradient(fixed)
 
         def one(carry):
-            i, _, _, nxt, nsdir, memo = carry
+            # `mode, sdir` solved in the last pass (`s1`), `m2, d2` in the one before (`s2`).
+            i, mode, sdir, nxt, nsdir, (m2, d2, s2, s1) = carry
             # Passes that flip between two mode sets solve the same rows again two passes
             # later (same modes, same directions where a slot slides): reuse that solution.
-            m2, d2, s2, m1, d1, s1 = memo
             same = jnp.all(nxt == m2) & jnp.all((nxt != SLIDE) | jnp.all(nsdir == d2, -1))
             sol = jax.lax.cond(same, lambda _: s2, lambda _: _solve_pass(model, frozen, nxt, nsdir), None)
             n2, dn = _update_pass(model, layout, frozen, hold, nxt, nsdir, engages(i), sol)
-            return i + 1, nxt, nsdir, n2, dn, (m1, d1, s1, nxt, nsdir, sol)
+            return i + 1, nxt, nsdir, n2, dn, (mode, sdir, s1, sol)
 
         def unsettled(carry):
             i, mode, _, nxt, _, _ = carry
             return (i < n_passes) & jnp.any(nxt != mode)
 
-        memo = (mode0, state.contact_dir, sol0, nxt0, nsdir0, sol1)
+        memo = (mode0, state.contact_dir, sol0, sol1)
         start = jax.lax.stop_gradient((jnp.int32(2), nxt0, nsdir0, nxt1, nsdir1, memo))
         i, mode, sdir, _, _, memo = jax.lax.while_loop(unsettled, one, start)
         # The pass at index 2 used the second pass's directions: keep their derivatives.
         sdir = jnp.where(i == 3, nsdir1, sdir)
-        # The last pass solved under the settled modes (`memo[5]`); its derivatives come
+        # The last pass solved under the settled modes (`memo[3]`); its derivatives come
         # from that solve differentiated again, which only runs under differentiation.
-        sol = _settled_solve(model, fixed, mode, sdir, memo[5])
+        sol = _settled_solve(model, fixed, mode, sdir, memo[3])
         nxt, nsdir = _update_pass(model, layout, fixed, hold, mode, sdir, engages(i - 1), sol)
         return sol, mode, nxt, nsdir
 
