@@ -18,6 +18,7 @@ import jax as _jax  # noqa: E402
 # Physics runs in float64 (DESIGN.md section 1).
 _jax.config.update("jax_enable_x64", True)
 
+from ._cache import default_cache_dir as default_cache_dir, enable_compile_cache as enable_compile_cache  # noqa: E402
 from ._equations import (  # noqa: E402
     CostTerm as CostTerm,
     Equation as Equation,

@@ -324,6 +324,10 @@ def _cmd_examples(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="newtonjax", description="Differentiable rigid-body simulation driven by control algorithms.")
     p.add_argument("--debug", action="store_true", help="show Python tracebacks")
+    p.add_argument("--no-compile-cache", action="store_true",
+                   help="do not keep compiled programs on disk (default: kept in $NEWTONJAX_CACHE_DIR or "
+                        "~/.cache/newtonjax/jax, so a second run skips most of the compile; "
+                        "NEWTONJAX_COMPILE_CACHE=0 also turns it off)")
     sub = p.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("simulate", help="simulate a model file (or a bundled example) without a controller")
@@ -388,6 +392,10 @@ def main(argv=None) -> int:
     if bounds:
         args.bounds = bounds
     try:
+        if not args.no_compile_cache and args.command not in ("examples", "check-gait"):
+            from newtonjax import enable_compile_cache
+
+            enable_compile_cache()
         return args.func(args)
     except Exception as err:  # every failure gets a readable line
         if args.debug:

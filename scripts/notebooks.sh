@@ -23,6 +23,8 @@ while [ $# -gt 0 ]; do
   esac
   shift
 done
+# The notebooks keep their compiles in the checkout's .cache/jax (nj.enable_compile_cache).
+export NEWTONJAX_CACHE_DIR="${NEWTONJAX_CACHE_DIR:-$PWD/.cache/jax}"
 "$PY" notebooks/build.py
 if [ "$ONLY_BUILD" = 1 ]; then
   exit 0

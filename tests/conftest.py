@@ -1,6 +1,19 @@
+import os
+import pathlib
+
 import jax
 
 jax.config.update("jax_enable_x64", True)
+
+# Compiled programs are kept on disk (newtonjax.enable_compile_cache), in the checkout's
+# .cache/jax unless NEWTONJAX_CACHE_DIR says otherwise: test modules that compile the same
+# rollout again (after the per-module cache clearing below), and the command-line tests'
+# subprocesses, which inherit the variable, load it instead of compiling it.
+os.environ.setdefault("NEWTONJAX_CACHE_DIR", str(pathlib.Path(__file__).resolve().parent.parent / ".cache" / "jax"))
+
+import newtonjax  # noqa: E402
+
+newtonjax.enable_compile_cache()
 
 
 def pytest_configure(config):

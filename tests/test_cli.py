@@ -102,3 +102,66 @@ def test_simulate_contact_model_writes_forces_modes_and_events(tmp_path):
     assert ev["kind"][0] == "touchdown" and ev["body"][0] == "ball" and ev["other"][0] == "terrain"
     assert abs(ev["time"][0] - np.sqrt(2 / 9.81)) < 1e-9
     assert (tmp_path / "b.png").stat().st_size > 10_000
+
+
+# --- the persistent compilation cache -------------------------------------------------------
+
+_CACHE_SCRIPT = """
+import sys, time
+import jax, jax.numpy as jnp
+import newtonjax as nj
+folder = nj.enable_compile_cache(sys.argv[1], min_compile_seconds=0.0)
+assert folder is not None and str(folder) == sys.argv[1], folder
+def f(x):
+    for k in range(40):  # enough work for XLA to have something to store
+        x = jnp.sin(x) * (k + 1.0) + jnp.cos(x @ x.T) @ x
+    return x
+print(float(jax.jit(f)(jnp.eye(8)).sum()))
+"""
+
+
+def _cache_run(env, folder):
+    proc = subprocess.run([sys.executable, "-c", _CACHE_SCRIPT, str(folder)], capture_output=True, text=True, env=env)
+    assert proc.returncode == 0, proc.stderr
+    return proc.stdout.strip()
+
+
+def _env(**extra):
+    import os
+
+    env = {k: v for k, v in os.environ.items() if not k.startswith("NEWTONJAX_")}
+    return env | extra
+
+
+def test_compile_cache_stores_executables_and_a_rerun_gets_the_same_result(tmp_path):
+    folder = tmp_path / "cache"
+    first = _cache_run(_env(), folder)
+    entries = sorted(p.name for p in folder.iterdir())
+    assert entries, "the first run stored nothing"
+    second = _cache_run(_env(), folder)
+    assert second == first
+    assert sorted(p.name for p in folder.iterdir()) == entries  # a hit: nothing new was stored
+
+
+def test_compile_cache_switch_off_by_environment(tmp_path):
+    folder = tmp_path / "cache"
+    script = "import sys, newtonjax as nj; print(nj.enable_compile_cache(sys.argv[1]))"
+    proc = subprocess.run([sys.executable, "-c", script, str(folder)], capture_output=True, text=True,
+                          env=_env(NEWTONJAX_COMPILE_CACHE="0"))
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "None"
+    assert not folder.exists()
+
+
+@pytest.mark.parametrize("flag", [False, True])
+def test_cli_keeps_compiles_in_the_cache_folder_unless_told_not_to(tmp_path, flag):
+    folder = tmp_path / "cache"
+    out = tmp_path / "tree.npz"
+    # The 9-body tree compiles in a few seconds: longer than the 1 s JAX needs to store it.
+    cmd = [sys.executable, "-m", "newtonjax_cli", *(["--no-compile-cache"] if flag else []),
+           "simulate", "tree9", "--seconds", "0.01", "--out", str(out)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=_env(NEWTONJAX_CACHE_DIR=str(folder)))
+    assert proc.returncode == 0, proc.stderr
+    assert out.exists()
+    stored = list(folder.iterdir()) if folder.exists() else []
+    assert (len(stored) == 0) if flag else (len(stored) > 0)

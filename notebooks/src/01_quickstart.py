@@ -23,6 +23,8 @@ from IPython.display import Image, display
 import newtonjax as nj
 from newtonjax._animate import animate
 
+nj.enable_compile_cache()  # compiled programs kept on disk: a rerun skips most of XLA's work
+
 if get_ipython() is not None:  # importing newtonjax selects matplotlib's Agg backend: draw inline again
     get_ipython().run_line_magic("matplotlib", "inline")
 

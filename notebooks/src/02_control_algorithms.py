@@ -25,6 +25,8 @@ import controllers.examples as ex
 import newtonjax as nj
 from newtonjax import COM, BodyAccelerations, JointAngle, Unknown
 
+nj.enable_compile_cache()  # compiled programs kept on disk: a rerun skips most of XLA's work
+
 if get_ipython() is not None:  # importing newtonjax selects matplotlib's Agg backend: draw inline again
     get_ipython().run_line_magic("matplotlib", "inline")
 

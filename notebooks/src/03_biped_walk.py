@@ -24,6 +24,10 @@ from controllers.biped_run import run_walk, setup, statistics_rows, statistics_t
 from controllers.walking import WalkParams
 from tuning.metrics import heel_strikes
 
+import newtonjax as nj
+
+nj.enable_compile_cache()  # compiled programs kept on disk: a rerun skips most of XLA's work
+
 if get_ipython() is not None:  # importing newtonjax selects matplotlib's Agg backend: draw inline again
     get_ipython().run_line_magic("matplotlib", "inline")
 

@@ -32,6 +32,8 @@ import newtonjax as nj
 from controllers.walking import WalkParams, walking_program
 from tuning import metrics as M
 
+nj.enable_compile_cache()  # compiled programs kept on disk: a rerun skips most of XLA's work
+
 if get_ipython() is not None:  # importing newtonjax selects matplotlib's Agg backend: draw inline again
     get_ipython().run_line_magic("matplotlib", "inline")
 

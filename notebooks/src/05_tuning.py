@@ -30,6 +30,10 @@ import controllers.examples as ex
 import tuning
 from newtonjax._animate import animate
 
+import newtonjax as nj
+
+nj.enable_compile_cache()  # compiled programs kept on disk: a rerun skips most of XLA's work
+
 if get_ipython() is not None:  # importing newtonjax selects matplotlib's Agg backend: draw inline again
     get_ipython().run_line_magic("matplotlib", "inline")
 

@@ -41,6 +41,10 @@ from controllers.biped_run import run_walk, setup
 from controllers.walking import ClimbParams, WalkParams
 from tuning.metrics import heel_strikes
 
+import newtonjax as nj
+
+nj.enable_compile_cache()  # compiled programs kept on disk: a rerun skips most of XLA's work
+
 if get_ipython() is not None:  # importing newtonjax selects matplotlib's Agg backend: draw inline again
     get_ipython().run_line_magic("matplotlib", "inline")
 

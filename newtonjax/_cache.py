@@ -1,0 +1,57 @@
+"""JAX's persistent compilation cache, set up for newtonjax's long compiles.
+
+The walking program's rollout takes 35-50 s to compile on a 2-core CPU, most of it in
+XLA. JAX can keep compiled executables on disk, keyed by the program, the JAX version and
+the backend, so that a second run of the same program skips XLA's part (tracing and
+lowering still run). The `newtonjax` command line turns it on; a notebook or script calls
+`enable_compile_cache()` before its first compile.
+"""
+
+from __future__ import annotations
+
+import os
+import pathlib
+import warnings
+
+import jax
+
+ENV_DIR = "NEWTONJAX_CACHE_DIR"  # where the cache lives (overrides the default)
+ENV_SWITCH = "NEWTONJAX_COMPILE_CACHE"  # "0" turns the cache off
+
+
+def default_cache_dir() -> pathlib.Path:
+    """`$NEWTONJAX_CACHE_DIR`, else `$XDG_CACHE_HOME/newtonjax/jax`, else `~/.cache/newtonjax/jax`."""
+    if os.environ.get(ENV_DIR):
+        return pathlib.Path(os.environ[ENV_DIR]).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or pathlib.Path.home() / ".cache"
+    return pathlib.Path(base).expanduser() / "newtonjax" / "jax"
+
+
+def cache_disabled_by_env() -> bool:
+    """Whether `NEWTONJAX_COMPILE_CACHE=0` (or "off", "false", "no") asks for no cache."""
+    return os.environ.get(ENV_SWITCH, "").strip().lower() in ("0", "off", "false", "no")
+
+
+def enable_compile_cache(path=None, *, min_compile_seconds: float = 1.0) -> pathlib.Path | None:
+    """Keep compiled executables on disk, so that later runs of the same program skip XLA.
+
+    **Arguments:**
+    - `path`: the cache folder (default: `default_cache_dir()`); created if missing.
+    - `min_compile_seconds`: only compiles at least this long are stored (JAX's
+      `jax_persistent_cache_min_compile_time_secs`).
+
+    **Returns:** the folder, or None when `NEWTONJAX_COMPILE_CACHE=0` or the folder cannot
+    be created (a warning says why; the run goes on without the cache). Call it before the
+    first compile: JAX reads the setting once.
+    """
+    if cache_disabled_by_env():
+        return None
+    folder = pathlib.Path(path).expanduser() if path is not None else default_cache_dir()
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        warnings.warn(f"newtonjax: no compilation cache: cannot create {folder}: {err}", stacklevel=2)
+        return None
+    jax.config.update("jax_compilation_cache_dir", str(folder))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", float(min_compile_seconds))
+    return folder
