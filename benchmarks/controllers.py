@@ -10,8 +10,11 @@ On the `tree9` model (9 bodies, the biped's size, floating, no contact), release
   (3 + 3), thighs', shanks' and feet's orientations (6 x 3), both heels' quintics (3 + 3),
   torso position (3), COM acceleration (3), torso acceleration (6). A machine toggles between two phases
   every `phase` seconds, re-targeting the knees (so predicates and actions run each step);
-- (a1), (a2): where (b)'s cost goes: (b)'s equations in the core step without the
-  machines, only the 7 that are on (a1), then the whole table with 13 slots off (a2);
+- (a1), (a2), (a3): where (b)'s cost goes: (b)'s equations in the core step without the
+  machines, only the 7 that are on (a1), the whole table with 13 slots off (a2), and that
+  table capped at the 11 rows the machine can have on at once (a3, `Program.step_equations`,
+  what (b) solves with: the 13 off slots are still evaluated, but only 11 slot rows are
+  factorised);
 - (c) as (b) plus Figure 8's quadratic (sum of |a_i|^2 + |alpha_i|^2 over all bodies),
   which takes the solve from the range-space Cholesky to the KKT LU.
 
@@ -148,6 +151,7 @@ def main(argv=None):
     s_on = at_rest(dataclasses.replace(s_on, slot_data=tuple(s1.slot_data[i] for i in on)))
     calls["a1"] = _timer(lambda: nj.rollout(model, s_on, n_steps, DT, equations=eqs_on, params=params))
     calls["a2"] = _timer(lambda: nj.rollout(model, s1, n_steps, DT, equations=prog_b.equations, params=params))
+    calls["a3"] = _timer(lambda: nj.rollout(model, s1, n_steps, DT, equations=prog_b.step_equations, params=params))
     for k, prog in progs.items():
         st = at_rest(prog.init_state())
         calls[k] = _timer(lambda prog=prog, st=st: prog.rollout(st, n_steps, DT, params))
@@ -179,6 +183,7 @@ def main(argv=None):
     labels = {"a": "(a) no controller (nj.rollout)",
               "a1": "(a1) core, the 7 equations that are on, no machines",
               "a2": "(a2) core, the 20-slot table (7 on), no machines",
+              "a3": f"(a3) as (a2), capped at {prog_b.max_active_rows} rows",
               "b": "(b) Program: 20 slots, 11 rows on",
               "c": "(c) (b) + Figure 8's Q (KKT solve)"}
     print(f"\ncontrollers benchmark, tree9 (9 bodies, no contact), CPU ({meta['cpu_count']} cores), "

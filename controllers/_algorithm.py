@@ -630,8 +630,16 @@ class Program:
             self._cost_instances.append(copies)
         for name, guard, direction, tol in ctl._events:
             es.add_event(name, guard, direction, tol)
+        layout = es._layout()
+        hard_rows = {name: max((self._slot_equations[k].n_rows(model, layout) for k in copies
+                                if es._loose[k] is None), default=0)
+                     for name, copies in zip(self.logical, self._instances)}
+        self.max_active_rows = max_active_rows(ctl.machines, owner, ctl._initial_active, hard_rows)
         try:
             self.equations = es.build()
+            # The program's own step solves with the table capped to what its machines can
+            # switch on; `equations` stays whole, for stepping the table by hand (nj.set_active).
+            self.step_equations = es.build(max_active_rows=self.max_active_rows)
         except ValueError as e:
             raise ValueError(f"control algorithm: {e}") from None
         self._initial_active = tuple(ctl._initial_active)
@@ -892,7 +900,7 @@ class Program:
         def on_impact(st, hits):
             return self.evaluate(st, params, touchdown=hits)
 
-        new, info = _core_step(self.model, state, dt, equations=self.equations, params=params,
+        new, info = _core_step(self.model, state, dt, equations=self.step_equations, params=params,
                                on_impact=on_impact if self.model.n_contacts else None)
         c = new.control
         # A blow-up (non-finite numbers, a body faster than MAX_SPEED, a joint coming apart)
@@ -932,6 +940,49 @@ def _rollout(program, state, n_steps, dt, params, pushes=()):
     first = _record(model, eqs, state, None)
     traj = Trajectory(**{k: jnp.concatenate([jnp.asarray(first[k])[None], recs[k]]) for k in first})
     return final, traj, jnp.concatenate([state.control.machine[None], machine])
+
+
+MAX_CONFIGURATIONS = 20000  # per machine, in `max_active_rows`
+
+
+def max_active_rows(machines, owner, initial_active, hard_rows) -> int | None:
+    """An upper bound on the hard equation rows on at once, from the machines alone.
+
+    Each machine is explored over (state, equations it has on), every transition taken as
+    possible whatever its predicate, its actions applied in order. Machines own disjoint
+    equations (`Controller.build` checks it), so the bound is the sum over machines of
+    their largest configuration, plus the equations on from the start that no machine
+    touches. A sub-machine that is stopped drops its equations and restarts from its
+    initial state, a configuration below one already explored. Returns None (no bound)
+    when an action may change anything (`call`) or a machine has more than
+    `MAX_CONFIGURATIONS` configurations."""
+    if any(a.kind == "call" for m in machines for tr in m.transitions for a in tr.actions):
+        return None
+    total = sum(hard_rows.get(n, 0) for n in initial_active if n not in owner)
+    for m in machines:
+        mine = {n for n, o in owner.items() if o == m.name and not n.startswith("cost:")}
+        start = (m.initial, frozenset(n for n in initial_active if n in mine))
+        seen, todo = {start}, [start]
+        out = {}
+        for tr in m.transitions:
+            out.setdefault(tr.src, []).append(tr)
+        while todo:
+            state, on = todo.pop()
+            for tr in out.get(state, ()):
+                nxt = set(on)
+                for a in tr.actions:
+                    if a.kind == "add_equation":
+                        nxt.add(a.name)
+                    elif a.kind == "remove_equation":
+                        nxt.difference_update(a.extra)
+                cfg = (tr.dst, frozenset(nxt))
+                if cfg not in seen:
+                    if len(seen) >= MAX_CONFIGURATIONS:
+                        return None
+                    seen.add(cfg)
+                    todo.append(cfg)
+        total += max(sum(hard_rows.get(n, 0) for n in on) for _, on in seen)
+    return total
 
 
 def _copy_map(instances, n):

@@ -39,6 +39,10 @@ class System(eqx.Module):
     joint_error: Float[Array, " n_joint_rows"]
     geom: ContactGeom | None
     n_joint_rows: int = eqx.field(static=True)
+    # More hard slot rows on than `Equations.max_active_rows`: the solution is not valid
+    # (its residual reads inf). `capped`: the slot rows were cut to that capacity.
+    overflow: Bool[Array, ""] | None = None
+    capped: bool = eqx.field(static=True, default=False)
 
 
 def make_instant(model: Model, equations: Equations, state: State, params=None) -> Instant:
@@ -99,15 +103,25 @@ def assemble(model: Model, equations: Equations, state: State, params=None, inst
             A_parts.append(Ac)
             b_parts.append(bc)
             act_parts.append(jnp.ones(bc.shape[0], bool))
-    loose_parts = []
+    loose_parts, hard = [], ([], [], [])
     for i, slot in enumerate(equations.slots):
         J, rhs = slot.build(inst, state.slot_data[i])
         if equations.is_loose(i):
             loose_parts.append((J, rhs, jnp.where(state.slot_active[i], state.slot_weight[i], 0.0)))
             continue
-        A_parts.append(J)
-        b_parts.append(rhs)
-        act_parts.append(jnp.broadcast_to(state.slot_active[i] & (not impulse), rhs.shape))
+        hard[0].append(J)
+        hard[1].append(rhs)
+        hard[2].append(jnp.broadcast_to(state.slot_active[i] & (not impulse), rhs.shape))
+    overflow, capped = jnp.asarray(False), False
+    if hard[0]:
+        Ah, bh, acth = (jnp.concatenate(p) for p in hard)
+        cap = equations.max_active_rows
+        if cap is not None and cap < bh.shape[0]:
+            Ah, bh, acth, overflow = _compact_rows(Ah, bh, acth, cap)
+            capped = True
+        A_parts.append(Ah)
+        b_parts.append(bh)
+        act_parts.append(acth)
 
     # Passive actuation components are pinned to the spring-damper law (to zero in impacts).
     free = np.array(model.free_components, dtype=int)
@@ -144,5 +158,13 @@ def assemble(model: Model, equations: Equations, state: State, params=None, inst
         inst=inst, bias=bias, wrench_map=B,
         A=jnp.concatenate(A_parts), b=jnp.concatenate(b_parts), active=jnp.concatenate(act_parts),
         pinned=pinned, pinned_value=pinned_value, L=L, t=t, w=w,
-        joint_error=err, geom=geom, n_joint_rows=Aj.shape[0],
+        joint_error=err, geom=geom, n_joint_rows=Aj.shape[0], overflow=overflow, capped=capped,
     )
+
+
+def _compact_rows(A, b, active, cap: int):
+    """The active rows first (in their order), then inactive ones, cut to `cap` rows: the
+    solve then factorises `cap` slot rows rather than the whole table. `overflow` is True
+    when more than `cap` rows are active (some were cut: the step reports it)."""
+    order = jnp.argsort(~active, stable=True)[:cap]
+    return A[order], b[order], active[order], jnp.sum(active) > cap

@@ -245,6 +245,12 @@ def explain(model: Model, traj, status: RolloutStatus | None = None, *, equation
     # RESIDUAL: re-assemble the instant the step started from and split the residual.
     value = float(np.asarray(traj.residual)[k])
     eqs = equations if equations is not None else empty_equations(model)
+    if value == np.inf and eqs.max_active_rows is not None:
+        return Fault("residual", step, time, "solver residual", value, residual_limit,
+                     message=f"too many equations on in step {step} (t = {float(t[k - 1]):.4f} s): more hard "
+                             f"equation rows were on than the table's max_active_rows = {eqs.max_active_rows} "
+                             "(the bound the slot table was built with), so some were cut and the step is not "
+                             "a solution. Build the table with a larger max_active_rows, or None")
     if dt is None:
         dt = float(t[k] - t[k - 1]) if k > 0 else None
     start = _state_from_record(model, eqs, traj, k - 1, state)

@@ -165,6 +165,9 @@ class Equations(eqx.Module):
     # Per slot: None for a hard equation (rows of A), or the initial weight of a "loose"
     # one, whose rows are weighted terms of Q instead (the paper's Discussion).
     loose: tuple[float | None, ...] = eqx.field(static=True, default=())
+    # At most this many hard slot rows are on at once (None: up to all of them). The solve
+    # then factorises only that many slot rows: the active ones, gathered each step.
+    max_active_rows: int | None = eqx.field(static=True, default=None)
 
     def is_loose(self, i: int) -> bool:
         return i < len(self.loose) and self.loose[i] is not None
@@ -270,9 +273,23 @@ class EquationSystem:
         """An event at a given time (a guard t - time going through zero upwards)."""
         return self.add_event(name, lambda inst, _t=float(time): inst.t - _t, +1, 1e-9)
 
-    def build(self) -> Equations:
-        """Check every slot and term against the model and freeze the table."""
+    def hard_rows(self) -> int:
+        """The number of rows of the hard (not loose) slots."""
         layout = self._layout()
+        return sum(s.n_rows(self.model, layout) for s, w in zip(self._slots, self._loose) if w is None)
+
+    def build(self, *, max_active_rows: int | None = None) -> Equations:
+        """Check every slot and term against the model and freeze the table.
+
+        `max_active_rows`: a bound on the hard slot rows on at any one time (the control
+        layer derives it from its machines). The solve then factorises that many slot rows
+        instead of all of them; a step with more on has an infinite residual, which the
+        rollout diagnostics report as a fault."""
+        layout = self._layout()
+        if max_active_rows is not None:
+            if isinstance(max_active_rows, bool) or not isinstance(max_active_rows, (int, np.integer)) or max_active_rows < 0:
+                raise ValueError(f"max_active_rows must be a non-negative integer or None, not {max_active_rows!r}")
+            max_active_rows = None if max_active_rows >= self.hard_rows() else int(max_active_rows)
         for s in self._slots:
             try:
                 s.check(self.model, layout)
@@ -284,7 +301,7 @@ class EquationSystem:
             except ValueError as e:
                 raise ValueError(f"cost term '{c.name}': {e}") from None
         return Equations(layout, tuple(self._slots), tuple(self._costs), self.force_regularization,
-                         tuple(self._events), tuple(self._loose))
+                         tuple(self._events), tuple(self._loose), max_active_rows)
 
 
 def empty_equations(model: Model) -> Equations:
