@@ -534,6 +534,7 @@ def statistics_rows(model, program, metrics: dict) -> list[tuple[str, object]]:
     cps = m.get("compile_time")
     rows += [
         ("compile time", _num(cps, ".2f", " s")),
+        ("compile cache", jax.config.jax_compilation_cache_dir or "off (newtonjax.enable_compile_cache)"),
         ("run time", f"{_num(m['run_time'], '.2f', ' s')} ({_num(m['steps_per_second'], ',.0f')} steps/s)"),
         ("wall time", _num(m["wall_time"], ".2f", " s")),
     ]
