@@ -30,7 +30,6 @@ sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _here]
 
 import jax  # noqa: E402
 import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
 
 import newtonjax as nj  # noqa: E402
 from controllers.walking import WalkParams, walking_program  # noqa: E402

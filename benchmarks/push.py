@@ -19,7 +19,6 @@ on a lighter figure.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time

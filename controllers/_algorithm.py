@@ -495,7 +495,6 @@ class Controller:
 
     def build(self) -> "Program":
         """Check the algorithm against the model and compile it into a `Program`."""
-        model = self.model
         if not self.machines:
             raise ValueError("the algorithm has no machines")
         names = [m.name for m in self.machines]

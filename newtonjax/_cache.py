@@ -32,13 +32,20 @@ def cache_disabled_by_env() -> bool:
     return os.environ.get(ENV_SWITCH, "").strip().lower() in ("0", "off", "false", "no")
 
 
-def enable_compile_cache(path=None, *, min_compile_seconds: float = 1.0) -> pathlib.Path | None:
+DEFAULT_MAX_BYTES = 2 * 2**30  # the folder is kept under this by evicting the least recently used
+
+
+def enable_compile_cache(path=None, *, min_compile_seconds: float = 1.0,
+                         max_bytes: int = DEFAULT_MAX_BYTES) -> pathlib.Path | None:
     """Keep compiled executables on disk, so that later runs of the same program skip XLA.
 
     **Arguments:**
     - `path`: the cache folder (default: `default_cache_dir()`); created if missing.
     - `min_compile_seconds`: only compiles at least this long are stored (JAX's
       `jax_persistent_cache_min_compile_time_secs`).
+    - `max_bytes`: the folder's size limit; JAX evicts the least recently used entries
+      beyond it (`jax_compilation_cache_max_size`; -1 for no limit). A walking rollout's
+      entry is about 1 MB.
 
     **Returns:** the folder, or None when `NEWTONJAX_COMPILE_CACHE=0` or the folder cannot
     be created (a warning says why; the run goes on without the cache). Call it before the
@@ -54,4 +61,10 @@ def enable_compile_cache(path=None, *, min_compile_seconds: float = 1.0) -> path
         return None
     jax.config.update("jax_compilation_cache_dir", str(folder))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", float(min_compile_seconds))
+    try:  # JAX evicts with file locks; without the package the folder is left unbounded
+        import filelock  # noqa: F401
+
+        jax.config.update("jax_compilation_cache_max_size", int(max_bytes))
+    except ImportError:
+        warnings.warn("newtonjax: the compilation cache has no size limit: install `filelock` for one", stacklevel=2)
     return folder

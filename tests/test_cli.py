@@ -112,6 +112,8 @@ import jax, jax.numpy as jnp
 import newtonjax as nj
 folder = nj.enable_compile_cache(sys.argv[1], min_compile_seconds=0.0)
 assert folder is not None and str(folder) == sys.argv[1], folder
+assert jax.config.jax_compilation_cache_dir == sys.argv[1]
+assert jax.config.jax_compilation_cache_max_size == 2 * 2**30  # bounded, least recently used evicted
 def f(x):
     for k in range(40):  # enough work for XLA to have something to store
         x = jnp.sin(x) * (k + 1.0) + jnp.cos(x @ x.T) @ x
