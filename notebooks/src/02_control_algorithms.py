@@ -144,6 +144,10 @@ sw.transition("EXTEND", "FLEX", C.Predicate(lambda c: elbow(c) < c.params.down +
 swing = ctl.build()
 print("slots:", [s.name for s in swing.equations.slots])
 print("states:", swing.state_names("swing"))
+# `build` also bounds the hard rows the machine can have on at once (the shoulder and one
+# elbow equation): the step factorises that many slot rows, not the whole table.
+print("hard rows on at once, at most:", swing.max_active_rows, "of", len(swing.equations.slots))
+assert swing.max_active_rows == 2
 
 # %% [markdown]
 # ## Masks switching in the `State`
