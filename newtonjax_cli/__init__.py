@@ -313,6 +313,27 @@ def _add_run_options(s, out_default: str):
     s.add_argument("--force", action="store_true", help="overwrite existing outputs")
 
 
+def _cmd_cache(args) -> int:
+    """`newtonjax cache [info|clear]`: the compilation cache's folder, entries and size, or
+    empty it."""
+    import shutil
+
+    from newtonjax._cache import cache_disabled_by_env, default_cache_dir
+
+    folder = default_cache_dir()
+    entries = sorted(p for p in folder.iterdir() if p.is_file()) if folder.is_dir() else []
+    size = sum(p.stat().st_size for p in entries)
+    if args.action == "clear":
+        if folder.is_dir():
+            shutil.rmtree(folder)
+        print(f"removed {len(entries)} entries ({size / 2**20:.1f} MiB) from {folder}")
+        return 0
+    state = "off (NEWTONJAX_COMPILE_CACHE)" if cache_disabled_by_env() else "on"
+    print(f"compile cache: {folder}\n  state     {state}\n  entries   {len(entries)}\n"
+          f"  size      {size / 2**20:.1f} MiB")
+    return 0
+
+
 def _cmd_examples(args) -> int:
     import newtonjax as nj
 
@@ -342,6 +363,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     e = sub.add_parser("examples", help="list the bundled example models")
     e.set_defaults(func=_cmd_examples)
+
+    k = sub.add_parser("cache", help="the compilation cache: its folder, entries and size (info), or empty it (clear)")
+    k.add_argument("action", nargs="?", choices=("info", "clear"), default="info")
+    k.set_defaults(func=_cmd_cache)
 
     w = sub.add_parser("walk", help="the biped's walking algorithm: run it and write metrics, trajectory, animation; "
                                     "with --stairs-at, walk to a staircase, climb it and walk on along its landing")
@@ -392,7 +417,7 @@ def main(argv=None) -> int:
     if bounds:
         args.bounds = bounds
     try:
-        if not args.no_compile_cache and args.command not in ("examples", "check-gait"):
+        if not args.no_compile_cache and args.command not in ("examples", "check-gait", "cache"):
             from newtonjax import enable_compile_cache
 
             enable_compile_cache()

@@ -167,3 +167,20 @@ def test_cli_keeps_compiles_in_the_cache_folder_unless_told_not_to(tmp_path, fla
     assert out.exists()
     stored = list(folder.iterdir()) if folder.exists() else []
     assert (len(stored) == 0) if flag else (len(stored) > 0)
+
+
+def test_cache_command_reports_and_clears_the_folder(tmp_path):
+    folder = tmp_path / "cache"
+    folder.mkdir()
+    (folder / "a-cache").write_bytes(b"x" * 3000)
+    (folder / "b-cache").write_bytes(b"y" * 1000)
+    env = _env(NEWTONJAX_CACHE_DIR=str(folder))
+    run = lambda *a: subprocess.run([sys.executable, "-m", "newtonjax_cli", "cache", *a],  # noqa: E731
+                                    capture_output=True, text=True, env=env)
+    info = run()
+    assert info.returncode == 0, info.stderr
+    assert str(folder) in info.stdout and "entries   2" in info.stdout and "state     on" in info.stdout
+    cleared = run("clear")
+    assert cleared.returncode == 0 and "removed 2 entries" in cleared.stdout
+    assert not folder.exists()
+    assert "entries   0" in run("info").stdout
