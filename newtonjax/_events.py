@@ -24,7 +24,9 @@ from ._contact import (EDGE_FAR, HOLD, OFF, SLIDE, SPEED_TOL, STICK, TOUCH_TOL, 
                        contact_kinematic_rows, force_selector, mode_rows, point_velocity_after, update_modes)
 from ._integrate import advance
 from ._kinematics import BodyState, kinematics
+from ._math import quat_integrate, quat_to_matrix
 from ._solve import prepare, solve_rows
+from ._terrain import terrain_distance
 
 N_PASSES = 6
 N_RELEASE_ONLY = 2  # the last passes only release contacts or let them slide
@@ -208,10 +210,33 @@ def isolate(g, g0, n, n_bisect, n_newton=1):
 
 def _isolate(model, bodies, acc, dt, crossing, g0):
     """Per contact, the fraction s of the step at which its gap reaches zero (1 if none)."""
-    def gap(s):  # per-slot gaps, each at its own s
-        return jax.vmap(lambda sk, k: _distances(model, advance(model, bodies, acc, sk * dt))[k])(s, jnp.arange(model.n_contacts))
-
+    if model.contact_pairs or model.edge_body:
+        def gap(s):  # per-slot gaps, each at its own s: the whole figure moved to it
+            return jax.vmap(lambda sk, k: _distances(model, advance(model, bodies, acc, sk * dt))[k])(
+                s, jnp.arange(model.n_contacts))
+    else:
+        gap = _terrain_gaps(model, bodies, acc, dt)
     return jnp.where(crossing, isolate(gap, g0, model.n_contacts, N_BISECT, N_NEWTON), 1.0)
+
+
+def _terrain_gaps(model, bodies, acc, dt):
+    """`gap(s)`: each slot's gap to the terrain with its own body moved to its own fraction
+    s of the step, the same arithmetic as `advance` and `contact_geometry` for that body
+    and point alone (there, every slot moved the whole figure and took its own entry)."""
+    fb = np.array(model.contact_body, dtype=int)
+    pos, quat, vel, omega, a = bodies.pos[fb], bodies.quat[fb], bodies.vel[fb], bodies.omega[fb], acc[fb]
+    free = jnp.asarray(np.asarray(model.unjointed)[fb])[:, None]
+
+    def gap(s):
+        h = (s * dt)[:, None]
+        v = vel + h * a[:, :3]
+        w = omega + h * a[:, 3:]
+        p = pos + h * jnp.where(free, 0.5 * (vel + v), v)
+        rot = quat_to_matrix(quat_integrate(quat, w, h))
+        centre = p + jnp.einsum("kij,kj->ki", rot, model.contact_local)
+        return terrain_distance(model.terrain, centre)[0] - model.contact_radius
+
+    return gap
 
 
 def _control_part(state):
