@@ -638,7 +638,8 @@ class Program:
             self.equations = es.build()
             # The program's own step solves with the table capped to what its machines can
             # switch on; `equations` stays whole, for stepping the table by hand (nj.set_active).
-            self.step_equations = es.build(max_active_rows=self.max_active_rows)
+            self.step_equations = (self.equations if self.max_active_rows is None
+                                   else es.build(max_active_rows=self.max_active_rows))
         except ValueError as e:
             raise ValueError(f"control algorithm: {e}") from None
         self._initial_active = tuple(ctl._initial_active)

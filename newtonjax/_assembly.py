@@ -39,10 +39,9 @@ class System(eqx.Module):
     joint_error: Float[Array, " n_joint_rows"]
     geom: ContactGeom | None
     n_joint_rows: int = eqx.field(static=True)
-    # More hard slot rows on than `Equations.max_active_rows`: the solution is not valid
-    # (its residual reads inf). `capped`: the slot rows were cut to that capacity.
+    # With the slot rows cut to `Equations.max_active_rows` (else None): whether more were
+    # on than that, so that the solution is not valid (its residual reads inf).
     overflow: Bool[Array, ""] | None = None
-    capped: bool = eqx.field(static=True, default=False)
 
 
 def make_instant(model: Model, equations: Equations, state: State, params=None) -> Instant:
@@ -112,13 +111,12 @@ def assemble(model: Model, equations: Equations, state: State, params=None, inst
         hard[0].append(J)
         hard[1].append(rhs)
         hard[2].append(jnp.broadcast_to(state.slot_active[i] & (not impulse), rhs.shape))
-    overflow, capped = jnp.asarray(False), False
+    overflow = None
     if hard[0]:
         Ah, bh, acth = (jnp.concatenate(p) for p in hard)
         cap = equations.max_active_rows
         if cap is not None and cap < bh.shape[0]:
             Ah, bh, acth, overflow = _compact_rows(Ah, bh, acth, cap)
-            capped = True
         A_parts.append(Ah)
         b_parts.append(bh)
         act_parts.append(acth)
@@ -158,7 +156,7 @@ def assemble(model: Model, equations: Equations, state: State, params=None, inst
         inst=inst, bias=bias, wrench_map=B,
         A=jnp.concatenate(A_parts), b=jnp.concatenate(b_parts), active=jnp.concatenate(act_parts),
         pinned=pinned, pinned_value=pinned_value, L=L, t=t, w=w,
-        joint_error=err, geom=geom, n_joint_rows=Aj.shape[0], overflow=overflow, capped=capped,
+        joint_error=err, geom=geom, n_joint_rows=Aj.shape[0], overflow=overflow,
     )
 
 

@@ -29,7 +29,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 
-from ._custom_types import Array, Float
+from ._custom_types import Array, Bool, Float
 from ._assembly import System
 from ._equations import Equations
 from ._model import Model
@@ -62,8 +62,7 @@ class Prepared(eqx.Module):
     H: Float[Array | None, "n_y n_y"]  # with cost terms: the cost's Hessian and gradient at y = 0
     g: Float[Array | None, " n_y"]
     force_regularization: float = eqx.field(static=True, default=1e-12)
-    overflow: Float[Array, ""] | None = None  # more slot rows on than the table's capacity
-    capped: bool = eqx.field(static=True, default=False)  # the slot rows are cut to a capacity
+    overflow: Bool[Array, ""] | None = None  # slot rows cut to a capacity: were more on?
 
     def map_rows(self, A, b):
         """Rows `A x = b` over all unknowns as rows over y."""
@@ -103,8 +102,7 @@ def prepare(model: Model, equations: Equations, system: System) -> Prepared:
         H = Ly.T @ WLy
         g = WLy.T @ r0
     return Prepared(P=P, p0=p0, keep=keep, s=s, x0=x0, Ay=Ay, by=by, D=D, H=H, g=g,
-                    force_regularization=equations.force_regularization, overflow=system.overflow,
-                    capped=system.capped)
+                    force_regularization=equations.force_regularization, overflow=system.overflow)
 
 
 def _solve_range_space(S, Ay, by, D, refine: bool = False):  # S = Ay Ay^T
@@ -184,7 +182,7 @@ def solve_rows(prep: Prepared, A_extra=None, b_extra=None, D_extra=None, free=No
     x = jnp.concatenate([acc, z])
     # A x - b = A_y y - b_y on every row (x = X y + x0).
     residual = jnp.max(jnp.abs(D * (Ay @ y - by)), initial=0.0)
-    if prep.capped:
+    if prep.overflow is not None:
         # Rows were cut (more on than `Equations.max_active_rows`): the solution is not one.
         residual = jnp.where(prep.overflow, jnp.inf, residual)
     return Solution(x=x, acc=acc.reshape(-1, 6), residual=residual)
