@@ -73,10 +73,16 @@ def _tangents(n):
     return t1, jnp.cross(n, t1)
 
 
+def slot_centres(model, pos, rot):
+    """Each slot's feature centre (a point, or a sphere's centre) in the world, from its
+    body's position (k, 3) and rotation (k, 3, 3), one per slot."""
+    return pos + jnp.einsum("kij,kj->ki", rot, model.contact_local)
+
+
 def contact_geometry(model, kin: Kinematics) -> ContactGeom:
     """Where every contact slot is: features against the terrain, then sphere pairs."""
     fb = np.array(model.contact_body, dtype=int)
-    centre = kin.pos[fb] + jnp.einsum("kij,kj->ki", kin.rot[fb], model.contact_local)
+    centre = slot_centres(model, kin.pos[fb], kin.rot[fb])
     r = model.contact_radius
     d_t, n_t, mu_s, e_s, _ = terrain_distance(model.terrain, centre)
     mu_t, e_t = combine_surface(model.contact_friction, model.contact_restitution, mu_s, e_s)

@@ -21,10 +21,11 @@ import numpy as np
 
 from ._assembly import assemble, make_instant
 from ._contact import (EDGE_FAR, HOLD, OFF, SLIDE, SPEED_TOL, STICK, TOUCH_TOL, contact_geometry,
-                       contact_kinematic_rows, force_selector, mode_rows, point_velocity_after, update_modes)
-from ._integrate import advance
+                       contact_kinematic_rows, force_selector, mode_rows, point_velocity_after, slot_centres,
+                       update_modes)
+from ._integrate import advance, advance_rows
 from ._kinematics import BodyState, kinematics
-from ._math import quat_integrate, quat_to_matrix
+from ._math import quat_to_matrix
 from ._solve import prepare, solve_rows
 from ._terrain import terrain_distance
 
@@ -222,18 +223,15 @@ def _isolate(model, bodies, acc, dt, crossing, g0):
 def _terrain_gaps(model, bodies, acc, dt):
     """`gap(s)`: each slot's gap to the terrain with its own body moved to its own fraction
     s of the step, the same arithmetic as `advance` and `contact_geometry` for that body
-    and point alone (there, every slot moved the whole figure and took its own entry)."""
+    and point alone (`advance_rows`, `slot_centres`; the general path moves the whole
+    figure for every slot and takes the slot's own entry)."""
     fb = np.array(model.contact_body, dtype=int)
-    pos, quat, vel, omega, a = bodies.pos[fb], bodies.quat[fb], bodies.vel[fb], bodies.omega[fb], acc[fb]
+    own, a = jax.tree.map(lambda x: x[fb], bodies), acc[fb]
     free = jnp.asarray(np.asarray(model.unjointed)[fb])[:, None]
 
     def gap(s):
-        h = (s * dt)[:, None]
-        v = vel + h * a[:, :3]
-        w = omega + h * a[:, 3:]
-        p = pos + h * jnp.where(free, 0.5 * (vel + v), v)
-        rot = quat_to_matrix(quat_integrate(quat, w, h))
-        centre = p + jnp.einsum("kij,kj->ki", rot, model.contact_local)
+        moved = advance_rows(own, a, (s * dt)[:, None], free)
+        centre = slot_centres(model, moved.pos, quat_to_matrix(moved.quat))
         return terrain_distance(model.terrain, centre)[0] - model.contact_radius
 
     return gap

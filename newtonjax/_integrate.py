@@ -14,8 +14,13 @@ def advance(model, bodies: BodyState, acc, h) -> BodyState:
     exact). Jointed bodies keep the semi-implicit update their velocity-level rows are
     written for (the mean there pumps energy into a swinging chain).
     """
+    return advance_rows(bodies, acc, h, jnp.asarray(model.unjointed)[:, None])
+
+
+def advance_rows(bodies: BodyState, acc, h, free) -> BodyState:
+    """`advance` for any rows of bodies: `free` (n, 1) marks the unjointed ones, and `h`
+    is one step or one per row ((n, 1))."""
     vel = bodies.vel + h * acc[:, :3]
     omega = bodies.omega + h * acc[:, 3:]
-    free = jnp.asarray(model.unjointed)[:, None]
     pos = bodies.pos + h * jnp.where(free, 0.5 * (bodies.vel + vel), vel)
     return BodyState(pos, quat_integrate(bodies.quat, omega, h), vel, omega)
