@@ -35,6 +35,28 @@ def cache_disabled_by_env() -> bool:
 DEFAULT_MAX_BYTES = 2 * 2**30  # the folder is kept under this by evicting the least recently used
 
 
+def _date_orphans(folder: pathlib.Path) -> int:
+    """Give every entry without its access-time file one (the entry's modification time).
+
+    With a size limit, JAX reads the `KEY-atime` file of every `KEY-cache` entry before it
+    stores a new one, and a single entry without it makes every later store fail
+    (`FileNotFoundError`, reported as a warning; jax-ml/jax#39880, fixed after JAX 0.10).
+    Such entries come from runs without a size limit (`max_bytes=-1`, or no `filelock`),
+    which write no access times, or from a run killed between the two writes. Returns how
+    many were dated."""
+    dated = 0
+    for entry in folder.glob("*-cache"):
+        atime = entry.with_name(entry.name.removesuffix("-cache") + "-atime")
+        if atime.exists():
+            continue
+        try:
+            atime.write_bytes(entry.stat().st_mtime_ns.to_bytes(8, "little"))
+            dated += 1
+        except OSError:  # read-only or racing with `newtonjax cache clear`: JAX will say so
+            pass
+    return dated
+
+
 def enable_compile_cache(path=None, *, min_compile_seconds: float = 1.0,
                          max_bytes: int = DEFAULT_MAX_BYTES) -> pathlib.Path | None:
     """Keep compiled executables on disk, so that later runs of the same program skip XLA.
@@ -65,6 +87,8 @@ def enable_compile_cache(path=None, *, min_compile_seconds: float = 1.0,
         import filelock  # noqa: F401
 
         jax.config.update("jax_compilation_cache_max_size", int(max_bytes))
+        if int(max_bytes) >= 0:
+            _date_orphans(folder)
     except ImportError:
         warnings.warn("newtonjax: the compilation cache has no size limit: install `filelock` for one", stacklevel=2)
     return folder

@@ -145,6 +145,22 @@ def test_compile_cache_stores_executables_and_a_rerun_gets_the_same_result(tmp_p
     assert sorted(p.name for p in folder.iterdir()) == entries  # a hit: nothing new was stored
 
 
+def test_compile_cache_stores_beside_an_entry_without_access_time(tmp_path):
+    # An entry written without a size limit (or by a run killed mid-write) has no KEY-atime
+    # file; JAX's eviction then fails every later store (jax-ml/jax#39880) unless it is dated.
+    folder = tmp_path / "cache"
+    folder.mkdir()
+    orphan = folder / ("jit_old-" + "0" * 64 + "-cache")
+    orphan.write_bytes(b"an executable stored without a size limit")
+    proc = subprocess.run([sys.executable, "-c", _CACHE_SCRIPT, str(folder)], capture_output=True, text=True,
+                          env=_env())
+    assert proc.returncode == 0, proc.stderr
+    assert "Error writing persistent compilation cache" not in proc.stderr, proc.stderr
+    stored = {p.name for p in folder.iterdir()} - {orphan.name, ".lockfile"}
+    assert any(n.endswith("-cache") for n in stored), stored  # the new program was stored
+    assert orphan.with_name(orphan.name.replace("-cache", "-atime")).exists()
+
+
 def test_compile_cache_switch_off_by_environment(tmp_path):
     folder = tmp_path / "cache"
     script = "import sys, newtonjax as nj; print(nj.enable_compile_cache(sys.argv[1]))"
