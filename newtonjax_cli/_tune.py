@@ -130,47 +130,80 @@ def cmd_stability(args) -> int:
                          "the gait does not step (or falls); see `newtonjax walk --params ...`")
     x0 = smap.section(tmpl)
     P = jax.jit(lambda x: smap(x))
-    x1, aux = P(x0)
-    if not bool(aux["found"]):
-        raise ValueError("the stride from the sampled touch-down found no next touch-down: the gait is not periodic")
-    residual = float(jnp.linalg.norm(x1 - x0))
+
+    def stride(x):
+        y, aux = P(x)
+        if not bool(aux["found"]):
+            raise ValueError("a stride from the sampled touch-down found no next touch-down within "
+                             f"{args.max_stride:g} s: the gait is not periodic")
+        return y, aux
+
+    # The walk's own touch-down, then `--settle` strides of the map: a contracting gait
+    # closes in on its fixed point, and the residuals show how fast.
+    x1, aux = stride(x0)
+    residuals = [float(jnp.linalg.norm(x1 - x0))]
+    for _ in range(args.settle):
+        x0, (x1, aux) = x1, stride(x1)
+        residuals.append(float(jnp.linalg.norm(x1 - x0)))
+    residual = residuals[-1]
     result = "not run (--fixed-point finds it)"
-    x_star = x1
+    x_star = x0
     if args.fixed_point:
-        x_star, res, r = find_fixed_point(lambda x, a: P(x), x1, max_steps=args.newton_steps)
+        x_star, res, r = find_fixed_point(lambda x, a: P(x), x0, max_steps=args.newton_steps)
         import optimistix as optx
 
         result = "converged" if res == optx.RESULTS.successful else f"not converged: {optx.RESULTS[res]}"
         residual = float(r)
-    B = smap.tangent_basis(x_star)
+    B = smap.tangent_basis(x_star, contacts=not args.free_contacts)
     JB = np.asarray(jax.jit(lambda x: tangent_jacobian(lambda y, a: P(y), x, B))(x_star))  # dP/dx @ B
     J = B.T @ JB
     mu = multipliers(J)
-    fd_rows = []
+    off_tangent = float(np.linalg.norm(JB - B @ J) / max(np.linalg.norm(JB), 1e-300))
     rng = np.random.default_rng(0)
+    y_star = np.asarray(stride(x_star)[0])
+    fd_rows = []
     for k in range(args.fd_directions):
         c = rng.standard_normal(B.shape[1])
         c /= np.linalg.norm(c)
         v, h = B @ c, args.fd_step
-        fd = (np.asarray(P(x_star + h * v)[0]) - np.asarray(P(x_star - h * v)[0])) / (2 * h)
+        fd = (np.asarray(stride(x_star + h * v)[0]) - np.asarray(stride(x_star - h * v)[0])) / (2 * h)
         ad = JB @ c
         fd_rows.append(float(np.linalg.norm(fd - ad) / max(np.linalg.norm(ad), 1e-300)))
+    # The nonlinear check: start `--perturb` off the fixed point along random tangent
+    # directions and follow the strides; a stable gait comes back.
+    returns = []
+    for k in range(args.return_directions):
+        c = rng.standard_normal(B.shape[1])
+        x = x_star + args.perturb * (B @ c) / np.linalg.norm(c)
+        dist = [args.perturb]
+        for _ in range(args.return_strides):
+            x = np.asarray(stride(x)[0])
+            dist.append(float(np.linalg.norm(x - y_star)))
+        returns.append(dist)
     wall = time.perf_counter() - t0
     rho = float(np.max(np.abs(mu)))
     data = {"params": args.params, "side": args.side, "dt": args.dt, "strides_before": args.strides,
-            "stride_time": float(aux["stride_time"]), "periodicity_residual": residual, "fixed_point": result,
-            "tangent_dimension": int(B.shape[1]), "multipliers_real": [float(m.real) for m in mu],
+            "stride_time": float(aux["stride_time"]), "periodicity_residual": residual,
+            "settle_residuals": residuals, "fixed_point": result,
+            "tangent_dimension": int(B.shape[1]), "contacts_kept": [int(i) for i in smap.touching],
+            "off_tangent": off_tangent,
+            "multipliers_real": [float(m.real) for m in mu],
             "multipliers_imag": [float(m.imag) for m in mu], "spectral_radius": rho, "stable": rho < 1,
-            "fd_relative_errors": fd_rows, "fd_step": args.fd_step, "wall_time": wall}
+            "fd_relative_errors": fd_rows, "fd_step": args.fd_step,
+            "return_map": {"perturbation": args.perturb, "distances": returns}, "wall_time": wall}
     save_json(js, data, force=args.force)
     plot_multipliers(mu, png, force=args.force)
     print(f"newtonjax stability: {args.params or 'default parameters'} ({args.side} foot touch-downs)")
     print(_table([("stride time", f"{data['stride_time']:.3f} s"),
-                  ("periodicity residual |P(x) - x|", f"{residual:.3e}"),
+                  ("periodicity residual |P(x) - x|", " -> ".join(f"{r:.3e}" for r in residuals)),
                   ("fixed point", result),
-                  ("tangent space", f"{B.shape[1]} directions (of {x0.size}: joints, unit quaternions)"),
+                  ("tangent space", f"{B.shape[1]} directions (of {x0.size}: joints, unit quaternions"
+                                    + (f", {len(smap.touching)} contact points kept)" if len(smap.touching) else ")")),
                   ("spectral radius", f"{rho:.4f} ({'stable: all inside the unit circle' if rho < 1 else 'NOT stable'})"),
-                  ("FD check (rel. error of J v)", ", ".join(f"{e:.2e}" for e in fd_rows) or "not run"),
+                  ("off the tangent space", f"{off_tangent:.2e} of |dP/dx B|"),
+                  (f"FD check (rel. error of J v, h {args.fd_step:g})", ", ".join(f"{e:.2e}" for e in fd_rows) or "not run"),
+                  (f"return map (start {args.perturb:g} off)",
+                   "; ".join(" -> ".join(f"{d:.2e}" for d in r) for r in returns) or "not run"),
                   ("wall time", f"{wall:.1f} s")]))
     print("  multipliers (|mu|, largest first):")
     for m in mu[: args.show]:
@@ -200,12 +233,23 @@ def add_parsers(sub) -> None:
     s.add_argument("--params", metavar="FILE.json", help="parameters (default: the walk defaults)")
     s.add_argument("--dt", type=float, default=1e-3)
     s.add_argument("--side", choices=("right", "left"), default="right")
-    s.add_argument("--strides", type=int, default=2, help="touch-downs to walk before the sampled one (default 2)")
+    s.add_argument("--strides", type=int, default=3,
+                   help="touch-downs of the foot to walk to before the sampled one (default 3: the first two are the "
+                        "start's, before the gait settles)")
     s.add_argument("--max-stride", type=float, default=6.0, help="longest stride searched (s)")
     s.add_argument("--fixed-point", action="store_true", help="find the fixed point (optimistix Newton) first")
     s.add_argument("--newton-steps", type=int, default=5)
     s.add_argument("--fd-directions", type=int, default=2, help="random directions of the FD check (0: none)")
-    s.add_argument("--fd-step", type=float, default=1e-6)
+    s.add_argument("--fd-step", type=float, default=1e-5,
+                   help="central-difference step (default 1e-5: the map's rounding-level jumps, about 5e-7 on "
+                        "the walk, swamp smaller steps)")
+    s.add_argument("--settle", type=int, default=2, help="strides of the map taken before the Jacobian (default 2)")
+    s.add_argument("--free-contacts", action="store_true",
+                   help="perturb the standing feet too (default: the contact points on the ground keep their gap "
+                        "and velocity)")
+    s.add_argument("--perturb", type=float, default=1e-4, help="start of the return-map check, off the fixed point")
+    s.add_argument("--return-directions", type=int, default=2, help="random directions of the return-map check")
+    s.add_argument("--return-strides", type=int, default=2, help="strides followed in the return-map check")
     s.add_argument("--show", type=int, default=12, help="multipliers printed")
     s.add_argument("--out", default="out/stability", metavar="DIR")
     s.add_argument("--force", action="store_true")

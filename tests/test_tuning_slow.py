@@ -74,3 +74,35 @@ def test_gait_loss_gradient_through_heel_strikes_matches_central_differences():
     print("loss", value, "jvp", np.asarray(jf), "fd", fd)
     assert np.all(np.abs(fd) > 1e-4)  # each parameter matters
     np.testing.assert_allclose(np.asarray(jf), fd, rtol=1e-4)
+
+
+def test_biped_gait_is_an_attracting_limit_cycle():
+    # The stride map of the walk with its default parameters, from the third touch-down
+    # of the right foot (the first two are the start's): input and output sections are
+    # the same kind of state (the end of the touch-down step), so the map can be iterated.
+    from controllers.biped_run import setup
+
+    _, program = setup()
+    params = jax.tree.map(lambda x: jnp.asarray(x, float), WalkParams())
+    smap = tuning.BipedStrideMap(program, params, 1e-3, side="right", n_max=6000, loop="while")
+    tmpl, found = smap.find_template(3)
+    assert found
+    P = jax.jit(lambda x: smap(x))
+    x0 = smap.section(tmpl)
+    x1, a1 = P(x0)
+    x2, a2 = P(x1)
+    assert bool(a1["found"]) and bool(a2["found"])
+    assert 4.0 < float(a2["stride_time"]) < 5.5  # two steps of about 2.3 s
+    r1, r2 = float(jnp.linalg.norm(x1 - x0)), float(jnp.linalg.norm(x2 - x1))
+    assert r1 < 1e-2 and r2 < 0.05 * r1, (r1, r2)  # the walk is near the cycle, and the map closes in
+    # Multipliers on the tangent space that keeps the joints and the standing feet.
+    B = smap.tangent_basis(x1)
+    assert len(smap.touching) == 8 and 8 <= B.shape[1] < 40
+    JB = np.asarray(jax.jit(lambda x: tuning.tangent_jacobian(lambda y, a: P(y), x, B))(x1))
+    mu = tuning.multipliers(B.T @ JB)
+    assert np.max(np.abs(mu)) < 0.5, mu
+    # And the nonlinear map: 1e-4 off along a tangent direction comes back within a stride.
+    c = np.random.default_rng(1).standard_normal(B.shape[1])
+    y, aux = P(x1 + 1e-4 * B @ (c / np.linalg.norm(c)))
+    assert bool(aux["found"])
+    assert float(jnp.linalg.norm(y - x2)) < 2e-5

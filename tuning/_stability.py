@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
+from newtonjax._contact import contact_geometry
 from newtonjax._kinematics import BodyState, joint_rows, kinematics
 
 
@@ -74,14 +75,25 @@ def jacobian(P, x, args=None, mode: str = "fwd"):
     raise ValueError(f"mode must be 'fwd' or 'bwd', not {mode!r}")
 
 
-def fd_jacobian(P, x, args=None, h: float = 1e-6, basis=None):
+def fd_jacobian(P, x, args=None, h: float = 1e-6, basis=None, batch: str = "vmap"):
     """`dP/dx` by central differences of step `h` (one column per `basis` column, default
-    the identity: `(P(x + h e) - P(x - h e)) / 2h`)."""
+    the identity: `(P(x + h e) - P(x - h e)) / 2h`).
+
+    `batch`: "vmap" evaluates the columns side by side; "map" one after another
+    (`lax.map`), which keeps the conditionals inside `P` as branches. A stride of the biped
+    (a while loop over steps whose touch-down isolation is a `lax.cond`) runs about 2.5x
+    slower per column under `vmap` on a CPU, where every branch is then computed."""
+    if batch not in ("vmap", "map"):
+        raise ValueError(f"batch must be 'vmap' or 'map', not {batch!r}")
     x = jnp.asarray(x)
     E = jnp.eye(x.size) if basis is None else jnp.asarray(basis)
-    f = jax.jit(jax.vmap(lambda e: (P(x + h * e, args)[0] - P(x - h * e, args)[0]) / (2 * h), in_axes=1,
-                         out_axes=1))
-    return f(E)
+
+    def column(e):
+        return (P(x + h * e, args)[0] - P(x - h * e, args)[0]) / (2 * h)
+
+    if batch == "map":
+        return jax.jit(lambda E: jax.lax.map(column, E.T).T)(E)
+    return jax.jit(jax.vmap(column, in_axes=1, out_axes=1))(E)
 
 
 def multipliers(J):
@@ -183,9 +195,12 @@ class BipedStrideMap:
     discrete state (machine states, roles, contact modes, entry times) is taken from a
     `template` state at such a touch-down, found by running the walk (`find_template`);
     the continuous state replaces its bodies. The touch-down is isolated inside the step
-    by the simulator; the recorded state is at the step's end, so positions are carried
-    back to the touch-down time with the velocities (first order; the velocities' change
-    over that part of a step is left, O(dt)).
+    by the simulator; the section is the state at the end of that step, for the map's
+    input (the template's bodies) and its output alike. (Carrying only the output back to
+    the touch-down time, as an earlier version did, fed the next stride a foot that the
+    template's contact modes do not match: `P(P(x))` then strayed 3.5 from `P(x)` on the
+    biped although `P(x)` was within 3e-4 of `x`.) The stride time is from touch-down to
+    touch-down, both isolated.
     """
 
     def __init__(self, program, params, dt: float, *, side: str = "right", n_max: int = 4000,
@@ -229,10 +244,10 @@ class BipedStrideMap:
         st = self.program.init_state(self.params)
         found = True
         for k in range(n_strides):
-            st, f, _ = eqx.filter_jit(self._scan_to_touchdown)(st, self.params, self.n_max,
-                                                               1 if k == 0 else self.min_steps)
+            st, f, t_td = eqx.filter_jit(self._scan_to_touchdown)(st, self.params, self.n_max,
+                                                                  1 if k == 0 else self.min_steps)
             found = found and bool(f)
-        self.template = st
+        self.template, self.template_touchdown = st, t_td
         return st, found
 
     def section(self, state, t_touch=None):
@@ -249,22 +264,39 @@ class BipedStrideMap:
         bodies = vector_bodies(x, self.model.n_bodies, tmpl.bodies.pos[self.foot, 0])
         st = dataclasses.replace(tmpl, bodies=bodies)
         hit, found, t_td = self._scan_to_touchdown(st, params, self.n_max, self.min_steps)
-        return self.section(hit, t_td), {"found": found, "stride_time": t_td - tmpl.t}
+        return self.section(hit), {"found": found, "stride_time": t_td - self.template_touchdown}
 
-    def tangent_basis(self, x) -> np.ndarray:
+    def tangent_basis(self, x, contacts: bool = True, touch: float = 1e-4) -> np.ndarray:
         """An orthonormal basis (n, d) of the directions in which a section vector can move
         while the joints stay together, the quaternions unit and the joint velocity
         constraints hold: the null space of the constraints' Jacobian at `x`. The map's
         multipliers along the other directions are the constraint stabilisation's, not the
-        gait's."""
+        gait's.
+
+        With `contacts` (the default), the contact points within `touch` (m) of the ground
+        at `x` also keep their gap and their velocity: the section is taken right after a
+        plastic touch-down, where both feet stand, so a perturbation the gait can meet
+        there (a push, a different speed or posture) leaves the feet where they stand. A
+        direction that lifts a standing foot or sinks it into the floor changes which
+        contacts are on, which the template's contact state does not follow."""
         model, n = self.model, self.model.n_bodies
+        if contacts and model.n_contacts:
+            gap0 = np.asarray(contact_geometry(model, kinematics(model, vector_bodies(jnp.asarray(x), n, 0.0))).dist)
+            touching = np.flatnonzero(gap0 < touch)
+        else:
+            touching = np.zeros(0, int)
+        self.touching = touching
 
         def g(y):
             b = vector_bodies(y, n, 0.0)
             kin = kinematics(model, b)
             A, _, err = joint_rows(model, kin)
             v6 = jnp.concatenate([b.vel, b.omega], axis=1).ravel()  # (a, alpha) per body
-            return jnp.concatenate([err, jnp.sum(b.quat * b.quat, -1) - 1.0, A @ v6])
+            rows = [err, jnp.sum(b.quat * b.quat, -1) - 1.0, A @ v6]
+            if touching.size:
+                geom = contact_geometry(model, kin)
+                rows += [geom.dist[touching], geom.vel[touching].ravel()]
+            return jnp.concatenate(rows)
 
         G = np.asarray(jax.jacfwd(g)(jnp.asarray(x)))
         _, s, vt = np.linalg.svd(G)
