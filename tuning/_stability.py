@@ -80,9 +80,10 @@ def fd_jacobian(P, x, args=None, h: float = 1e-6, basis=None, batch: str = "vmap
     the identity: `(P(x + h e) - P(x - h e)) / 2h`).
 
     `batch`: "vmap" evaluates the columns side by side; "map" one after another
-    (`lax.map`), which keeps the conditionals inside `P` as branches. A stride of the biped
-    (a while loop over steps whose touch-down isolation is a `lax.cond`) runs about 2.5x
-    slower per column under `vmap` on a CPU, where every branch is then computed."""
+    (`lax.map`), which keeps the conditionals inside `P` as branches. Under `vmap` every
+    branch is computed: the biped's 80 strides of one central-difference Jacobian (a while
+    loop over steps whose touch-down isolation is a `lax.cond`) took 153 s one after
+    another on 2 CPU cores, and had not finished after 13 minutes side by side."""
     if batch not in ("vmap", "map"):
         raise ValueError(f"batch must be 'vmap' or 'map', not {batch!r}")
     x = jnp.asarray(x)
