@@ -268,6 +268,28 @@ def test_smooth_metrics_are_differentiable(biped):
     assert float(M.soft_fall(biped, _synthetic(biped), fh)) < 1e-3
 
 
+def test_a_blow_up_counts_as_a_fall_in_the_objective(biped):
+    # `Program.step` keeps the bodies where they were once a step blows up, and the rollout
+    # records a constraint error of inf from then on: an upright figure that stopped
+    # simulating must not score as one standing still.
+    import types
+
+    import tuning
+
+    traj = _synthetic(biped, speed=0.0)
+    T = traj.t.shape[0]
+    blown = Trajectory(**{**{k: getattr(traj, k) for k in traj.__dataclass_fields__},
+                          "constraint_error": traj.constraint_error.at[T // 2:].set(jnp.inf)})
+    params = types.SimpleNamespace(fall_height=jnp.asarray(0.7))
+    fine, bad = (tuning.Rollout(biped, tr, None, None, params) for tr in (traj, blown))
+    fall, upright = tuning.METRICS["fall"], tuning.METRICS["upright"]
+    assert float(fall(fine)) < 1e-3 and float(upright(fine)) > 0.99
+    assert float(fall(bad)) > 0.99
+    assert float(upright(bad)) == pytest.approx((T // 2 - 1) / (T - 1), abs=0.01)
+    # the plain metrics of metrics.json keep their own meaning: no fall by the torso
+    assert not bool(jnp.any(M.fallen(biped, blown, 0.7)))
+
+
 # --- real runs (one compile per process: the runs below share it) ----------------------------
 
 WALK_KEYS = ("t", "pos", "quat", "vel", "omega", "energy", "joint_q", "joint_wrench", "joint_torque",

@@ -38,14 +38,16 @@ def _fall_height(r: Rollout):
 
 
 def fall(r: Rollout):
-    """Smooth fall penalty in (0, 1) (`metrics.soft_fall`): about 1 for a fall."""
-    return M.soft_fall(r.model, r.traj, _fall_height(r))
+    """Smooth fall penalty in (0, 1) (`metrics.soft_fall`): about 1 for a fall, and 1 for
+    a rollout that blew up (`metrics.blown_up`)."""
+    return M.soft_fall(r.model, r.traj, _fall_height(r), blown=M.blown_up(r.traj))
 
 
 def upright(r: Rollout):
-    """Fraction of the horizon spent upright, smoothly (`metrics.soft_time_to_fall` / T)."""
+    """Fraction of the horizon spent upright, smoothly (`metrics.soft_time_to_fall` / T);
+    it ends at a fall or at a blow-up."""
     span = r.traj.t[-1] - r.traj.t[0]
-    return M.soft_time_to_fall(r.model, r.traj, _fall_height(r)) / span
+    return M.soft_time_to_fall(r.model, r.traj, _fall_height(r), blown=M.blown_up(r.traj)) / span
 
 
 def speed(r: Rollout):

@@ -308,17 +308,29 @@ def default_fall_height(model: Model, traj: Trajectory, torso: str = "torso") ->
     return FALL_HEIGHT_FRACTION * float(torso_height(model, jax.tree.map(lambda a: a[:1], traj), torso)[0])
 
 
+BLOWN_MARGIN = 10.0  # `fall_margin` of a record after a blow-up: well past a fall
+
+
 def fall_margin(model: Model, traj: Trajectory, fall_height: float, max_tilt: float = math.radians(MAX_TILT_DEG),
                 height_scale: float = 0.05, tilt_scale: float = 0.1, torso: str = "torso",
-                smooth: float = 0.0):
+                smooth: float = 0.0, blown=None):
     """Per record, how far past a fall (T,): the larger of (fall_height - torso height) /
     height_scale and (tilt - max_tilt) / tilt_scale; > 0 is fallen (by the torso), < 0
-    upright. `smooth` > 0 takes the larger by `soft_max` at that temperature."""
+    upright. `smooth` > 0 takes the larger by `soft_max` at that temperature.
+
+    `blown` (T, bool): records after the simulation blew up. `Program.step` then keeps the
+    bodies where they were, often upright, so without it a blow-up would read as a figure
+    standing still; with it those records count as fallen (`BLOWN_MARGIN`)."""
     h = (fall_height - torso_height(model, traj, torso)) / height_scale
     a = (torso_tilt(model, traj, torso) - max_tilt) / tilt_scale
-    if smooth > 0:
-        return soft_max(jnp.stack([h, a]), smooth, axis=0)
-    return jnp.maximum(h, a)
+    m = soft_max(jnp.stack([h, a]), smooth, axis=0) if smooth > 0 else jnp.maximum(h, a)
+    return m if blown is None else jnp.where(blown, BLOWN_MARGIN, m)
+
+
+def blown_up(traj: Trajectory):
+    """Per record, whether the simulation had blown up by then (T, bool): the rollouts
+    record a constraint error of inf from the step that did (`Program.step`)."""
+    return ~jnp.isfinite(traj.constraint_error)
 
 
 def fallen(model: Model, traj: Trajectory, fall_height: float, max_tilt: float = math.radians(MAX_TILT_DEG),
@@ -329,21 +341,24 @@ def fallen(model: Model, traj: Trajectory, fall_height: float, max_tilt: float =
 
 def soft_fall(model: Model, traj: Trajectory, fall_height: float, max_tilt: float = math.radians(MAX_TILT_DEG),
               *, height_scale: float = 0.05, tilt_scale: float = 0.1, temperature: float = 0.05,
-              torso: str = "torso"):
+              torso: str = "torso", blown=None):
     """Smooth "did it fall" in (0, 1): the sigmoid of a soft maximum over time of
     `fall_margin` (which mixes both criteria smoothly). About 1 for a fall, about 0 for a
-    figure that stayed upright with margin; differentiable in the trajectory."""
-    m = fall_margin(model, traj, fall_height, max_tilt, height_scale, tilt_scale, torso, smooth=temperature)
+    figure that stayed upright with margin; differentiable in the trajectory. `blown`: as
+    for `fall_margin` (a blow-up is a fall)."""
+    m = fall_margin(model, traj, fall_height, max_tilt, height_scale, tilt_scale, torso, smooth=temperature,
+                    blown=blown)
     return jax.nn.sigmoid(soft_max(m, temperature))
 
 
 def soft_time_to_fall(model: Model, traj: Trajectory, fall_height: float,
                       max_tilt: float = math.radians(MAX_TILT_DEG), *, height_scale: float = 0.05,
-                      tilt_scale: float = 0.1, torso: str = "torso"):
+                      tilt_scale: float = 0.1, torso: str = "torso", blown=None):
     """Smooth time upright (s): the time integral of sigmoid(-running max of `fall_margin`).
     About the time to fall for a fall, the whole duration without one; continuous where
-    `time_to_fall` jumps (and is undefined without a fall)."""
-    m = fall_margin(model, traj, fall_height, max_tilt, height_scale, tilt_scale, torso, smooth=0.05)
+    `time_to_fall` jumps (and is undefined without a fall). `blown`: as for `fall_margin`
+    (the time upright ends at a blow-up)."""
+    m = fall_margin(model, traj, fall_height, max_tilt, height_scale, tilt_scale, torso, smooth=0.05, blown=blown)
     up = jax.nn.sigmoid(-jax.lax.cummax(m))
     return jnp.sum(up[1:] * jnp.diff(traj.t))
 
