@@ -92,6 +92,20 @@ def test_every_solver_lowers_the_loss(solver):
     assert all(e["loss"] is not None for e in res.history)
 
 
+def test_nelder_mead_initial_simplex_is_the_size_asked_for():
+    # Start at z = 0 (a = 0, b = 0 in the unbounded space): optimistix's default simplex
+    # steps 2.5e-4 there; `simplex` sets one step for every unconstrained coordinate.
+    z0 = {"a": 0.0, "b": 0.0}
+    for simplex, lo, hi in ((None, 1e-4, 2e-3), (0.5, 0.2, 2.0)):
+        res = tuning.tune(Rosenbrock(bowl=True), SPACE2, z0, solver="nelder_mead", max_steps=1, progress=False,
+                          simplex=simplex)
+        moved = max(abs(e["params"]["a"]) + abs(e["params"]["b"]) for e in res.history)
+        assert lo < moved < hi, (simplex, moved)
+    with pytest.raises(ValueError, match=r"\[solver\] simplex"):
+        config_from_dict(dict(ARM_CONFIG, solver={"name": "nelder_mead", "simplex": -1.0}))
+    assert config_from_dict(dict(ARM_CONFIG, solver={"name": "nelder_mead", "simplex": 0.5})).simplex == 0.5
+
+
 def test_infinite_trial_losses_are_rejected_and_the_loop_ends_cleanly():
     # The minimum (1, 1) of a bowl lies beyond a wall at a = 0.5 where the "rollout" fails
     # (+inf): the line search must back off from every trial past it, never accept one, and
@@ -201,7 +215,7 @@ def test_committed_configs_load():
 
     arm = load_config(root / "tune_arm.toml")
     assert arm.name == "arm" and arm.space.names == ("reach_duration", "tracking")
-    for name in ("tune_walk.toml", "tune_walk_nm.toml"):
+    for name in ("tune_walk.toml", "tune_walk_nm.toml", "tune_walk_time_in_air.toml"):
         data = __import__("tomllib").loads((root / name).read_text())
         assert data["problem"]["name"] == "walk" and data["params"] and data["objective"]
 

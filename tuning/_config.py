@@ -27,6 +27,7 @@ max_steps = 20
 rtol = 1e-5
 atol = 1e-6
 autodiff = "bwd"       # bwd | fwd
+simplex = 0.5          # nelder_mead only: initial step along each unconstrained coordinate
 
 [[stages]]             # horizon continuation (optional)
 seconds = 1.0
@@ -114,6 +115,7 @@ class TuneConfig:
     stages: tuple
     verify_seconds: float | None
     data: dict
+    simplex: float | None = None
 
 
 def _err(path, where, msg):
@@ -217,9 +219,11 @@ def config_from_dict(data: Mapping, path="<config>") -> TuneConfig:
         except ValueError as e:
             raise _err(path, "objective", str(e)) from None
     sol = dict(data.get("solver", {}))
-    extra = set(sol) - {"name", "max_steps", "rtol", "atol", "autodiff"}
+    extra = set(sol) - {"name", "max_steps", "rtol", "atol", "autodiff", "simplex"}
     if extra:
-        raise _err(path, "solver", f"unknown keys {sorted(extra)} (allowed: name, max_steps, rtol, atol, autodiff)")
+        raise _err(path, "solver", f"unknown keys {sorted(extra)} (allowed: name, max_steps, rtol, atol, autodiff, "
+                                   "simplex)")
+    simplex = None if "simplex" not in sol else _number(path, "solver", "simplex", sol["simplex"], positive=True)
     solver = str(sol.get("name", "bfgs"))
     if solver not in SOLVERS:
         raise _err(path, "solver", f"name must be one of {', '.join(SOLVERS)}, not {solver!r}")
@@ -247,7 +251,7 @@ def config_from_dict(data: Mapping, path="<config>") -> TuneConfig:
     return TuneConfig(pathlib.Path(path), name, Objective(scenario, terms), space, params0, solver, max_steps,
                       _number(path, "solver", "rtol", sol.get("rtol", 1e-5), positive=True),
                       _number(path, "solver", "atol", sol.get("atol", 1e-6), positive=True), autodiff, tuple(stages),
-                      vs, dict(data))
+                      vs, dict(data), simplex)
 
 
 def _as_arrays(params):

@@ -57,13 +57,19 @@ class TuneResult(eqx.Module):
     wall_time: float = eqx.field(static=True)
 
 
-def _solver(name: str, rtol: float, atol: float):
+def _solver(name: str, rtol: float, atol: float, simplex: float | None = None):
     if name == "bfgs":
         return optx.BFGS(rtol=rtol, atol=atol)
     if name == "lm":
         return optx.LevenbergMarquardt(rtol=rtol, atol=atol)
     if name == "nelder_mead":
-        return optx.NelderMead(rtol=rtol, atol=atol)
+        if simplex is None:
+            return optx.NelderMead(rtol=rtol, atol=atol)
+        # The same step along every unconstrained coordinate. optimistix's default,
+        # 5% of each coordinate plus 2.5e-4, is 2.5e-4 for a parameter at the middle of
+        # its bounds (z = 0): a move of 1e-5 in the value, too small to see past a gait's
+        # rounding-level jumps.
+        return optx.NelderMead(rtol=rtol, atol=atol, rdelta=0.0, adelta=float(simplex))
     raise ValueError(f"solver must be one of {SOLVERS}, not {name!r}")
 
 
@@ -113,7 +119,8 @@ def _grad_norm(g) -> float:
 def tune(objective: Objective, space: ParamSpace, params0=None, *, solver: str = "bfgs",
          stages: Sequence[Stage] | None = None, max_steps: int = 20, rtol: float = 1e-5, atol: float = 1e-6,
          autodiff: str = "bwd", progress: bool | Callable[[dict], None] = True,
-         key_metrics: Sequence[str] = (), history_path=None, resume=None, max_rejections: int = 20) -> TuneResult:
+         key_metrics: Sequence[str] = (), history_path=None, resume=None, max_rejections: int = 20,
+         simplex: float | None = None) -> TuneResult:
     """Tune the parameters `space` names to minimise `objective`.
 
     **Arguments:**
@@ -136,6 +143,9 @@ def tune(objective: Objective, space: ParamSpace, params0=None, *, solver: str =
         last entry's parameters, stage and iteration count (the solver's curvature
         estimate starts afresh).
     - `max_rejections`: rejected steps in a row after which the loop stops.
+    - `simplex`: Nelder-Mead's initial simplex, one step of this size along each
+        unconstrained coordinate (default None: optimistix's, 5% of each coordinate plus
+        2.5e-4). 0.3-1 moves a parameter by a sizeable part of its bounds.
 
     **Returns:** a `TuneResult`.
     """
@@ -170,7 +180,7 @@ def tune(objective: Objective, space: ParamSpace, params0=None, *, solver: str =
         stage = stages[s_index]
         obj = objective.with_steps(stage.n_steps)
         out = _run_stage(obj, space, z, solver, stage, s_index, iteration, rtol, atol, autodiff, report,
-                         history, history_path, max_rejections, t_start)
+                         history, history_path, max_rejections, t_start, simplex)
         z, iteration, evals, reason, best = out
         evaluations += evals
         if reason not in ("converged", "iterations used", "loss below advance_below"):
@@ -216,7 +226,7 @@ def _step(solver, fn, z, state, options):
 
 
 def _run_stage(obj, space, z, solver_name, stage, s_index, iteration, rtol, atol, autodiff, report, history,
-               history_path, max_rejections, t_start):
+               history_path, max_rejections, t_start, simplex=None):
     """One horizon stage. Returns `(z, next iteration, evaluations, reason, best entry)`."""
     horizon = obj.scenario.seconds
     evals = 0
@@ -248,7 +258,7 @@ def _run_stage(obj, space, z, solver_name, stage, s_index, iteration, rtol, atol
 
     use_residuals = solver_name == "lm"
     fn = _Fn(obj, space, use_residuals)
-    solver = _solver(solver_name, rtol, atol)
+    solver = _solver(solver_name, rtol, atol, simplex)
     options = {"autodiff_mode": autodiff} if solver_name == "bfgs" else {}
     f_struct, aux_struct = jax.eval_shape(lambda zz: fn(zz, None), z)
     tags = frozenset()
