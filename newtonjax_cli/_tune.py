@@ -74,12 +74,18 @@ def cmd_tune(args) -> int:
                           "params": cfg.space.as_dict(params)}
     if cfg.verify_seconds and cfg.name == "walk":
         from controllers.biped_run import run_walk
+        from newtonjax._run import DivergenceError
 
         for label, params in (("before", cfg.params0), ("after", result.params)):
-            _, _, m = run_walk(seconds=cfg.verify_seconds, params=params, out=out / f"walk_{label}", animate=False,
-                               progress=False, force=True, dt=cfg.objective.scenario.dt)
-            summary[label]["walk"] = {k: m[k] for k in ("fell", "time_to_fall", "distance", "mean_speed", "steps",
-                                                        "torso_pitch_rms", "peak_joint_torque", "cost_of_transport")}
+            try:  # a start that blows up is what a tuning run starts from: record it, go on
+                _, _, m = run_walk(seconds=cfg.verify_seconds, params=params, out=out / f"walk_{label}",
+                                   animate=False, progress=False, force=True, dt=cfg.objective.scenario.dt)
+            except DivergenceError as err:
+                m = err.metrics
+            summary[label]["walk"] = {k: m.get(k) for k in ("fell", "time_to_fall", "distance", "mean_speed", "steps",
+                                                            "torso_pitch_rms", "peak_joint_torque",
+                                                            "cost_of_transport", "divergence")}
+            summary[label]["walk"]["diverged"] = bool(m.get("diverged", False))
     save_json(files["params.json"], all_fields(result.params), force=True)
     save_json(files["summary.json"], summary, force=True)
     plot_history(result.history, files["loss.png"], force=True, metrics=names)
@@ -88,6 +94,8 @@ def cmd_tune(args) -> int:
     rows += [(k, _fmt(summary["before"]["params"][k]), _fmt(summary["after"]["params"][k])) for k in cfg.space.names]
     if "walk" in summary["after"]:
         for k in summary["after"]["walk"]:
+            if k == "divergence":  # the message: in summary.json
+                continue
             rows.append((f"walk {cfg.verify_seconds:g} s: {k}", _fmt(summary["before"]["walk"][k]),
                          _fmt(summary["after"]["walk"][k])))
     print(_table(rows))

@@ -139,6 +139,13 @@ def test_history_is_saved_and_a_run_resumes_where_it_stopped(tmp_path):
     assert new[0]["stage"] == 1 and new[0]["iteration"] == 4
     np.testing.assert_allclose(new[0]["z"], saved[-1]["z"])
     assert again.loss <= first.loss
+    # Resumed with nothing left to do: the best of the last stage, not its last entry.
+    hist = [dict(e) for e in again.history]
+    hist[-1]["loss"] = max(e["loss"] for e in hist) + 1.0  # a noisy last evaluation
+    done = tuning.tune(Rosenbrock(), SPACE2, stages=stages, resume=hist, progress=False)
+    best = min((e for e in hist if e["stage"] == 1), key=lambda e: e["loss"])
+    assert done.loss == best["loss"] and done.iterations == 0
+    np.testing.assert_allclose(np.asarray(done.z), best["z"])
     path.write_text("[1, 2]")
     with pytest.raises(ValueError, match="not a tuning history"):
         tuning.load_history(path)

@@ -186,8 +186,9 @@ def tune(objective: Objective, space: ParamSpace, params0=None, *, solver: str =
         if reason not in ("converged", "iterations used", "loss below advance_below"):
             stop_reason = f"stage {s_index}: {reason}"
             break
-    if best is None and history:  # resumed after the last stage: nothing left to do
-        best = history[-1]
+    if best is None and history:  # resumed after the last stage: nothing left to do; the best of the last stage
+        last = [e for e in history if e["stage"] == history[-1]["stage"] and e["loss"] is not None]
+        best = min(last, key=lambda e: e["loss"]) if last else history[-1]
     best_z = jnp.asarray(best["z"], float) if best is not None else z
     params = space.params(best_z)
     if history_path is not None:
