@@ -94,7 +94,7 @@ def test_biped_gait_is_an_attracting_limit_cycle():
     assert bool(a1["found"]) and bool(a2["found"])
     assert 4.0 < float(a2["stride_time"]) < 5.5  # two steps of about 2.3 s
     r1, r2 = float(jnp.linalg.norm(x1 - x0)), float(jnp.linalg.norm(x2 - x1))
-    assert r1 < 1e-2 and r2 < 0.05 * r1, (r1, r2)  # the walk is near the cycle, and the map closes in
+    assert r1 < 1e-5 and r2 < 1e-5, (r1, r2)  # by its third landing the walk is on the cycle, and stays
     # Multipliers on the tangent space that keeps the joints and the standing feet.
     B = smap.tangent_basis(x1)
     assert len(smap.touching) == 8 and 8 <= B.shape[1] < 40

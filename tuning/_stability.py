@@ -190,7 +190,8 @@ def touchdown_sections(model, traj, side: str = "right", count: int = 2, from_en
 
 class BipedStrideMap:
     """The stride map of a walking program: from the body state right after a touch-down
-    of `side`'s foot to the body state right after its next one.
+    of `side`'s foot to the body state right after its next one. A touch-down counts when
+    the foot has been off the ground for `min_air` (s) and `min_steps` have passed.
 
     The section vector is `body_vector` (x measured from that foot). The controller's
     discrete state (machine states, roles, contact modes, entry times) is taken from a
@@ -205,7 +206,7 @@ class BipedStrideMap:
     """
 
     def __init__(self, program, params, dt: float, *, side: str = "right", n_max: int = 4000,
-                 min_steps: int = 200, pushes=(), loop: str = "scan"):
+                 min_steps: int = 200, pushes=(), loop: str = "scan", min_air: float = 0.05):
         if loop not in ("scan", "while"):
             raise ValueError(f"loop must be 'scan' (any autodiff) or 'while' (stops at the touch-down; "
                              f"forward mode only), not {loop!r}")
@@ -213,30 +214,36 @@ class BipedStrideMap:
         self.program, self.params, self.dt = program, params, float(dt)
         self.model = program.model
         self.side, self.n_max, self.min_steps, self.pushes = side, int(n_max), int(min_steps), tuple(pushes)
+        self.min_air = float(min_air)  # s the foot is off the ground before a touch-down counts
         self.slots = _foot_slots(self.model, side)
         self.foot = self.model.body_index(f"{side}_foot")
 
     def _scan_to_touchdown(self, state, params, n_max, min_steps):
         slots = jnp.asarray(self.slots)
+        min_air = max(1, round(self.min_air / self.dt))
 
         def body(carry, i):
-            st, found, hit_state, t_td = carry
+            st, found, hit_state, t_td, air = carry
             new, info = self.program.step(st, self.dt, params, self.pushes)
-            td = jnp.any(info.touchdown & slots) & (i + 1 >= min_steps) & ~found
+            # A landing: the foot had all its slots off for min_air before this step (a
+            # touch-down logged as a standing foot's contacts are switched off at lift-off
+            # is not one).
+            td = jnp.any(info.touchdown & slots) & (i + 1 >= min_steps) & (air >= min_air) & ~found
             tt = jnp.min(jnp.where(info.touchdown & slots, info.touchdown_time, jnp.inf))
             hit_state = jax.tree.map(lambda a, b: jnp.where(td, b, a), hit_state, new)
             t_td = jnp.where(td, tt, t_td)
-            return (new, found | td, hit_state, t_td), None
+            air = jnp.where(jnp.any((new.contact_mode != 0) & slots), 0, air + 1)
+            return (new, found | td, hit_state, t_td, air), None
 
-        init = (state, jnp.asarray(False), state, state.t)
+        init = (state, jnp.asarray(False), state, state.t, jnp.asarray(0))
         if self.loop == "while":
             def wbody(c):
                 i, carry = c
                 return i + 1, body(carry, i)[0]
-            _, (_, found, hit, t_td) = jax.lax.while_loop(
+            _, (_, found, hit, t_td, _) = jax.lax.while_loop(
                 lambda c: (c[0] < n_max) & ~c[1][1], wbody, (jnp.asarray(0), init))
             return hit, found, t_td
-        (_, found, hit, t_td), _ = jax.lax.scan(body, init, jnp.arange(n_max))
+        (_, found, hit, t_td, _), _ = jax.lax.scan(body, init, jnp.arange(n_max))
         return hit, found, t_td
 
     def find_template(self, n_strides: int = 1):
