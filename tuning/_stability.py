@@ -258,12 +258,9 @@ class BipedStrideMap:
         self.template, self.template_touchdown = st, t_td
         return st, found
 
-    def section(self, state, t_touch=None):
+    def section(self, state):
         """The section vector of a state at the end of a touch-down step."""
-        b = state.bodies
-        if t_touch is not None:
-            b = dataclasses.replace(b, pos=b.pos - b.vel * (state.t - t_touch))
-        return body_vector(b, b.pos[self.foot, 0])
+        return body_vector(state.bodies, state.bodies.pos[self.foot, 0])
 
     def __call__(self, x, params=None):
         """`P(x, params) -> (x_next, aux)` (`aux`: found, stride time)."""
