@@ -88,6 +88,7 @@ from ._step import (  # noqa: E402
     rollout as rollout,
     step as step,
 )
+from ._run import DivergenceError as DivergenceError  # noqa: E402
 from .models import example_path as example_path, list_examples as list_examples  # noqa: E402
 
 

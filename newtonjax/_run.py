@@ -16,9 +16,12 @@ from ._step import Trajectory, rollout
 
 
 class DivergenceError(RuntimeError):
-    """A rollout produced non-finite numbers; says at which step, time and where.
+    """A rollout produced non-finite numbers (or a controller's blow-up guard stopped it);
+    says at which step, time and where.
 
-    `state` holds the last finite state (for inspection), `step` the first bad step.
+    `state` holds the last finite state (for inspection), `step` the first bad step. The
+    biped's `run_walk` adds `metrics` (the gait metrics of the steps before it: did the
+    figure fall first?).
     """
 
     def __init__(self, message, *, step: int, time: float, state: State | None = None):

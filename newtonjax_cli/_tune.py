@@ -163,6 +163,7 @@ def cmd_stability(args) -> int:
         result = "converged" if res == optx.RESULTS.successful else f"not converged: {optx.RESULTS[res]}"
         residual = float(r)
     B = smap.tangent_basis(x_star, contacts=not args.free_contacts)
+    kept = [] if args.free_contacts else [int(i) for i in smap.touching_slots(x_star)]
     JB = np.asarray(jax.jit(lambda x: tangent_jacobian(lambda y, a: P(y), x, B))(x_star))  # dP/dx @ B
     J = B.T @ JB
     mu = multipliers(J)
@@ -193,7 +194,7 @@ def cmd_stability(args) -> int:
     data = {"params": args.params, "side": args.side, "dt": args.dt, "strides_before": args.strides,
             "stride_time": float(aux["stride_time"]), "periodicity_residual": residual,
             "settle_residuals": residuals, "fixed_point": result,
-            "tangent_dimension": int(B.shape[1]), "contacts_kept": [int(i) for i in smap.touching],
+            "tangent_dimension": int(B.shape[1]), "contacts_kept": kept,
             "off_tangent": off_tangent,
             "multipliers_real": [float(m.real) for m in mu],
             "multipliers_imag": [float(m.imag) for m in mu], "spectral_radius": rho, "stable": rho < 1,

@@ -8,13 +8,16 @@
   (its shape projected on the x-z plane), the contact points that carry weight marked;
 - `climb_stairs.png`: the biped on the staircase of a `newtonjax climb` run, its
   silhouette at evenly spaced instants from the first step onto the stairs to the end;
-- `tune_loss.png`: the loss curve of a `newtonjax tune` run (its `history.json`).
+- `tune_loss.png`: the loss curve of a `newtonjax tune` run (its `history.json`);
+- `tune_walk_loss.png`, `tune_walk_before_after.png`: a biped tuning run's loss curve, and
+  side views of its verify walks before and after (`walk_before/`, `walk_after/`).
 
 Regenerate them after the outputs change:
 
     bash scripts/main.sh
     .venv/bin/newtonjax climb --steps 8 --seconds 60 --out out/climb --no-animation
     .venv/bin/newtonjax tune configs/tune_arm.toml --out out/tune_arm
+    .venv/bin/newtonjax tune configs/tune_walk_time_in_air.toml --out out/tune_tia   # ~20 min
     .venv/bin/python scripts/make_figures.py
 """
 
@@ -51,6 +54,24 @@ def _silhouettes(model, pos, quat):
     return out
 
 
+def _side_view(ax, model, data, k):
+    """One x-z panel: each body's silhouette at record `k` of a trajectory npz, the ground,
+    and the contact points that carry weight (normal force above 1 N), framed on the pelvis."""
+    pos, quat = data["pos"][k], data["quat"][k]
+    for b, poly in enumerate(_silhouettes(model, pos, quat)):
+        ax.fill(poly[:, 0], poly[:, 1], color=_body_color(model.body_names[b], b), alpha=0.85, lw=0.5, ec="k")
+    cx = float(pos[0, 0])
+    ax.axhline(0.0, color="0.4", lw=1)
+    cbody = np.asarray(model.contact_bodies[0])
+    fn = np.linalg.norm(data["contact_force"][k].reshape(len(cbody), -1), axis=-1)
+    pts = np.einsum("cij,cj->ci", _quat_matrices(quat)[cbody], np.asarray(model.contact_local)) + pos[cbody]
+    on = fn > 1.0
+    ax.plot(pts[on, 0], pts[on, 2], "^", color="k", ms=4)
+    ax.set(xlim=(cx - 0.7, cx + 0.7), ylim=(-0.05, 1.95), aspect="equal", title=f"t = {data['t'][k]:.2f} s")
+    ax.tick_params(labelsize=7)
+    ax.set_xlabel("x (m)", fontsize=8)
+
+
 def walk_stride(run: pathlib.Path, path: pathlib.Path, panels: int = 6):
     """Six side views across the last whole stride of the run (strike to strike of one foot)."""
     data = np.load(run / "trajectory.npz")
@@ -66,24 +87,8 @@ def walk_stride(run: pathlib.Path, path: pathlib.Path, panels: int = 6):
         span = f"the last 2.5 s, t = {t0:.2f} to {t1:.2f} s"
     times = np.linspace(t0, t1, panels)
     fig, axes = plt.subplots(1, panels, figsize=(2.0 * panels, 3.6), sharey=True, constrained_layout=True)
-    cbody = np.asarray(model.contact_bodies[0])
-    clocal = np.asarray(model.contact_local)
     for ax, ti in zip(axes, times):
-        k = int(np.argmin(np.abs(t - ti)))
-        for b, poly in enumerate(_silhouettes(model, pos[k], quat[k])):
-            ax.fill(poly[:, 0], poly[:, 1], color=_body_color(model.body_names[b], b), alpha=0.85, lw=0.5,
-                    ec="k")
-        cx = float(pos[k, 0, 0])
-        ax.axhline(0.0, color="0.4", lw=1)
-        # The contact points that carry weight (normal force above 1 N) at this instant.
-        fn = np.linalg.norm(data["contact_force"][k].reshape(len(cbody), -1), axis=-1)
-        rot = _quat_matrices(quat[k])
-        pts = np.einsum("cij,cj->ci", rot[cbody], clocal) + pos[k, cbody]
-        on = fn > 1.0
-        ax.plot(pts[on, 0], pts[on, 2], "^", color="k", ms=4)
-        ax.set(xlim=(cx - 0.7, cx + 0.7), ylim=(-0.05, 1.95), aspect="equal", title=f"t = {t[k]:.2f} s")
-        ax.tick_params(labelsize=7)
-        ax.set_xlabel("x (m)", fontsize=8)
+        _side_view(ax, model, data, int(np.argmin(np.abs(t - ti))))
     axes[0].set_ylabel("z (m)", fontsize=8)
     fig.suptitle(f"newtonjax walk: {span}; {metrics['distance']:.2f} m in {metrics['sim_time']:.0f} s, "
                  f"step {metrics['step_length']:.2f} m, {'fell' if metrics['fell'] else 'no fall'}", fontsize=9)
@@ -129,14 +134,15 @@ def climb_stairs(run: pathlib.Path, path: pathlib.Path, poses: int = 9):
 
 def tune_loss(run: pathlib.Path, path: pathlib.Path):
     """The loss at each accepted point of a tuning run (a rejected trial step keeps the
-    point, and is counted in the title)."""
+    point, and is counted in the title); the first and the best point carry their params."""
     entries = json.loads((run / "history.json").read_text())["iterations"]
     ok = [e for e in entries if e.get("accepted", True) and e.get("loss") is not None]
     rejected = len(entries) - len(ok)
     summary = json.loads((run / "summary.json").read_text()) if (run / "summary.json").exists() else {}
     fig, ax = plt.subplots(figsize=(6, 3.4), constrained_layout=True)
     ax.semilogy([e["iteration"] for e in ok], [e["loss"] for e in ok], "o-", ms=4)
-    for e, where, ha in ((ok[0], (8, -4), "left"), (ok[-1], (-4, 10), "right")):
+    best = min(ok, key=lambda e: e["loss"])
+    for e, where, ha in ((ok[0], (8, -4), "left"), (best, (6, -12), "left")):
         shown = ", ".join(f"{k} {v:.3g}" for k, v in e["params"].items())
         ax.annotate(shown, (e["iteration"], e["loss"]), textcoords="offset points", xytext=where, fontsize=7,
                     ha=ha)
@@ -150,18 +156,54 @@ def tune_loss(run: pathlib.Path, path: pathlib.Path):
     return path
 
 
+def tune_before_after(run: pathlib.Path, path: pathlib.Path, panels: int = 6):
+    """Side views of the verify walks a biped `newtonjax tune` run writes (`walk_before/`,
+    `walk_after/`): one row each, `panels` instants evenly spaced over what each walked (a
+    start that falls or blows up ends early)."""
+    summary = json.loads((run / "summary.json").read_text())
+    model = nj.load_model("biped")
+    fig = plt.figure(figsize=(2.0 * panels, 7.6), constrained_layout=True)
+    for sub, label in zip(fig.subfigures(2, 1), ("before", "after")):
+        row = sub.subplots(1, panels, sharey=True)
+        data = np.load(run / f"walk_{label}" / "trajectory.npz")
+        t = data["t"]
+        for ax, ti in zip(row, np.linspace(t[0], t[-1], panels)):
+            _side_view(ax, model, data, int(np.argmin(np.abs(t - ti))))
+        s = summary[label]
+        w = s["walk"]
+        params = ", ".join(f"{k} {v:.3g}" for k, v in s["params"].items())
+        if w["diverged"]:
+            what = f"falls at {w['time_to_fall']:.2f} s and blows up at {t[-1]:.2f} s"
+        elif w["fell"]:
+            what = f"falls at {w['time_to_fall']:.2f} s"
+        else:
+            what = f"no fall in {t[-1]:.0f} s: {w['distance']:.2f} m, {w['steps']} steps, {w['mean_speed']:.3f} m/s"
+        name = "start" if label == "before" else "tuned"
+        row[0].set_ylabel("z (m)", fontsize=8)
+        sub.suptitle(f"{name} ({params}): {what}", fontsize=9)
+    fig.suptitle(f"newtonjax tune {summary['config']} ({summary['solver']}): the verify walks", fontsize=10)
+    with atomic_path(path, force=True) as tmp:
+        fig.savefig(tmp, dpi=80, format="png")
+    plt.close(fig)
+    return path
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--walk", default="out/walk", help="a `newtonjax walk` output folder")
     ap.add_argument("--climb", default="out/climb", help="a `newtonjax climb` output folder")
     ap.add_argument("--tune", default="out/tune_arm", help="a `newtonjax tune` output folder")
+    ap.add_argument("--tune-walk", default="out/tune_tia",
+                    help="a biped `newtonjax tune` output folder (configs/tune_walk_time_in_air.toml)")
     ap.add_argument("--out", default="docs/img", help="where the pictures go")
     args = ap.parse_args(argv)
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     for label, folder, fn, name in (("walk", args.walk, walk_stride, "walk_stride.png"),
                                     ("climb", args.climb, climb_stairs, "climb_stairs.png"),
-                                    ("tune", args.tune, tune_loss, "tune_loss.png")):
+                                    ("tune", args.tune, tune_loss, "tune_loss.png"),
+                                    ("biped tune", args.tune_walk, tune_loss, "tune_walk_loss.png"),
+                                    ("biped tune", args.tune_walk, tune_before_after, "tune_walk_before_after.png")):
         folder = pathlib.Path(folder)
         if not folder.is_dir():
             print(f"make_figures: skipping {name}: no {label} output in {folder}", file=sys.stderr)

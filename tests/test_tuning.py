@@ -334,21 +334,25 @@ def test_touchdown_sections_pick_the_strikes_of_one_foot():
 
     model = nj.load_model("biped")
     slots = S._foot_slots(model, "right")
-    T, n = 12, model.n_bodies
-    down = np.array([1, 1, 0, 0, 0, 1, 1, 0, 0, 1, 1, 0], bool)  # strikes at records 5 and 9
+    # Records 20 ms apart: touch-downs at 5 and 13 after 60 ms off; the one at 8 follows a
+    # single record off (a lift-off blip, as the walk logs) and is not one.
+    down = np.array([1, 1, 0, 0, 0, 1, 1, 0, 1, 1, 0, 0, 0, 1, 1, 0], bool)
+    T, n = len(down), model.n_bodies
     mode = np.zeros((T, model.n_contacts), int)
     mode[np.ix_(down, slots)] = 1
     mode[:, ~slots] = 1  # the other foot stays down
     rng = np.random.default_rng(1)
-    traj = types.SimpleNamespace(contact_mode=jnp.asarray(mode), pos=jnp.asarray(rng.normal(size=(T, n, 3))),
+    traj = types.SimpleNamespace(t=0.02 * jnp.arange(T), contact_mode=jnp.asarray(mode),
+                                 pos=jnp.asarray(rng.normal(size=(T, n, 3))),
                                  quat=jnp.asarray(rng.normal(size=(T, n, 4))), vel=jnp.asarray(rng.normal(size=(T, n, 3))),
                                  omega=jnp.asarray(rng.normal(size=(T, n, 3))))
     foot = model.body_index("right_foot")
     for from_end in (False, True):
         x, count = S.touchdown_sections(model, traj, "right", 2, from_end=from_end)
         assert int(count) == 2
-        for row, i in zip(x, (5, 9)):
+        for row, i in zip(x, (5, 13)):
             b = S.BodyState(traj.pos[i], traj.quat[i], traj.vel[i], traj.omega[i])
             np.testing.assert_array_equal(np.asarray(row), np.asarray(S.body_vector(b, traj.pos[i, foot, 0])))
+    assert int(S.touchdown_sections(model, traj, "right", 2, min_air=0.0)[1]) == 3  # the blip, without the rule
     back = S.vector_bodies(x[0], n, traj.pos[5, foot, 0])
     np.testing.assert_allclose(np.asarray(back.pos), np.asarray(traj.pos[5]), rtol=0, atol=1e-15)

@@ -97,7 +97,7 @@ def test_biped_gait_is_an_attracting_limit_cycle():
     assert r1 < 1e-5 and r2 < 1e-5, (r1, r2)  # by its third landing the walk is on the cycle, and stays
     # Multipliers on the tangent space that keeps the joints and the standing feet.
     B = smap.tangent_basis(x1)
-    assert len(smap.touching) == 8 and 8 <= B.shape[1] < 40
+    assert len(smap.touching_slots(x1)) == 8 and 8 <= B.shape[1] < 40
     JB = np.asarray(jax.jit(lambda x: tuning.tangent_jacobian(lambda y, a: P(y), x, B))(x1))
     mu = tuning.multipliers(B.T @ JB)
     assert np.max(np.abs(mu)) < 0.5, mu

@@ -163,15 +163,22 @@ def vector_bodies(x, n_bodies: int, ref_x) -> BodyState:
     return BodyState(pos, quat, vel, omega)
 
 
-def touchdown_sections(model, traj, side: str = "right", count: int = 2, from_end: bool = False):
+def touchdown_sections(model, traj, side: str = "right", count: int = 2, from_end: bool = False,
+                       min_air: float = 0.05):
     """The section vectors (`body_vector`, x relative to the foot's body) at touch-downs of
     one foot in a recorded trajectory: the first (or, `from_end`, last) `count` records where
-    a slot of that foot touched down after all of them were off. Returns `(x (count, n),
+    a slot of that foot touched down after all of them were off for at least `min_air`
+    seconds (`traj.t`), the rule `BipedStrideMap` uses (a standing foot's contacts switched
+    off for one step at lift-off and back on is not a touch-down). Returns `(x (count, n),
     number found)`; missing ones repeat the last record. Indices carry no gradient, the
     states do."""
     slots = _foot_slots(model, side)
     down = jnp.any(traj.contact_mode[:, slots] != 0, axis=1)
-    strike = jnp.concatenate([jnp.zeros(1, bool), down[1:] & ~down[:-1]])
+    t = jax.lax.stop_gradient(jnp.asarray(traj.t))
+    # The time of the last record, up to each one, with the foot down (-inf before any).
+    last_down = jax.lax.associative_scan(jnp.maximum, jnp.where(down, t, -jnp.inf))
+    aired = t[:-1] - last_down[:-1] >= min_air - 1e-9  # the records before each one off that long
+    strike = jnp.concatenate([jnp.zeros(1, bool), down[1:] & ~down[:-1] & aired])
     T = strike.shape[0]
     idx = jnp.arange(T)
     order = jnp.where(strike, idx if not from_end else T - 1 - idx, T + idx)
@@ -271,6 +278,15 @@ class BipedStrideMap:
         hit, found, t_td = self._scan_to_touchdown(st, params, self.n_max, self.min_steps)
         return self.section(hit), {"found": found, "stride_time": t_td - self.template_touchdown}
 
+    def touching_slots(self, x, touch: float = 1e-4) -> np.ndarray:
+        """The contact slots whose points are within `touch` (m) of the ground at section
+        vector `x` (the standing feet's, right after a touch-down)."""
+        if not self.model.n_contacts:
+            return np.zeros(0, int)
+        b = vector_bodies(jnp.asarray(x), self.model.n_bodies, 0.0)
+        gap = np.asarray(contact_geometry(self.model, kinematics(self.model, b)).dist)
+        return np.flatnonzero(gap < touch)
+
     def tangent_basis(self, x, contacts: bool = True, touch: float = 1e-4) -> np.ndarray:
         """An orthonormal basis (n, d) of the directions in which a section vector can move
         while the joints stay together, the quaternions unit and the joint velocity
@@ -283,14 +299,10 @@ class BipedStrideMap:
         plastic touch-down, where both feet stand, so a perturbation the gait can meet
         there (a push, a different speed or posture) leaves the feet where they stand. A
         direction that lifts a standing foot or sinks it into the floor changes which
-        contacts are on, which the template's contact state does not follow."""
+        contacts are on, which the template's contact state does not follow. Those points
+        are `touching_slots(x, touch)`."""
         model, n = self.model, self.model.n_bodies
-        if contacts and model.n_contacts:
-            gap0 = np.asarray(contact_geometry(model, kinematics(model, vector_bodies(jnp.asarray(x), n, 0.0))).dist)
-            touching = np.flatnonzero(gap0 < touch)
-        else:
-            touching = np.zeros(0, int)
-        self.touching = touching
+        touching = self.touching_slots(x, touch) if contacts else np.zeros(0, int)
 
         def g(y):
             b = vector_bodies(y, n, 0.0)

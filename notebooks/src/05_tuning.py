@@ -8,11 +8,11 @@
 # Jacobian at its fixed point: a periodic motion is stable when they all lie inside the
 # unit circle.
 #
-# The short version (CI) tunes the planar arm (small: it compiles in seconds) and takes the
-# multipliers of a limit cycle whose multiplier is known in closed form. The biped's
-# gradient alone takes minutes to compile on a 2-core CPU; `NEWTONJAX_NB_FULL=1` adds the
-# biped: a tuning run on `WalkParams` and the walking gait's Floquet multipliers (the
-# `newtonjax stability` command).
+# The short version (CI) tunes the planar arm (small: it compiles in seconds), takes the
+# multipliers of a limit cycle whose multiplier is known in closed form, and walks the biped
+# before and after a tuning run from a start that falls (the run's result read from the
+# file it wrote). `NEWTONJAX_NB_FULL=1` reruns that tuning (about 20 minutes on 2 cores)
+# and adds the walking gait's Floquet multipliers (the `newtonjax stability` command).
 
 # %%
 import os
@@ -192,30 +192,73 @@ def unit_circle_plot(mu, title):
 unit_circle_plot(mu, "limit cycle of r' = A r (1 - r^2)")
 
 # %% [markdown]
-# ## The biped (full version only)
+# ## The biped: a tuning run from a start that falls
 #
-# With `NEWTONJAX_NB_FULL=1`: a tuning run of the walking algorithm (`time_in_air` and
-# `step_length` toward a faster gait, upright, over 4 s of walking), then the gait's
-# Floquet multipliers by `newtonjax stability` (the stride map between touch-downs of the
-# right foot, its Jacobian by forward mode on the joints' tangent space).
+# `configs/tune_walk_time_in_air.toml` starts the walk with `time_in_air` 0.25 s (the
+# hand-set value is 0.5 s) and a 2.5 s launch: the figure falls at 3.7 s and the simulation
+# blows up on the ground at 3.9 s. Nelder-Mead (optimistix's gradient-free solver: a fall
+# is a cliff in the loss) tunes `time_in_air` and `step_length` on a 5 s horizon, for
+# 0.10 m/s, upright and without falling. That run takes about 20 minutes on 2 cores, so the
+# short version reads the `params.json` it wrote, committed as
+# `configs/walk_tuned_time_in_air.json`; the full version reruns it (`newtonjax tune`) and
+# shows its loss curve.
+
+# %%
+import tomllib
+
+import controllers
+from controllers.biped_run import params_from_json, run_walk
+
+ROOT = pathlib.Path(controllers.__file__).resolve().parent.parent
+CONFIG = ROOT / "configs" / "tune_walk_time_in_air.toml"
+start = tomllib.loads(CONFIG.read_text())["start"]
+if FULL:
+    from newtonjax_cli import main as cli
+
+    assert cli(["tune", str(CONFIG), "--out", str(OUT / "tune_tia"), "--force"]) == 0
+    tuned = params_from_json(OUT / "tune_tia" / "params.json")
+    display(Image(filename=str(OUT / "tune_tia" / "loss.png")))
+else:
+    tuned = params_from_json(ROOT / "configs" / "walk_tuned_time_in_air.json")
+print("start:", start)
+print("tuned:", {k: round(float(getattr(tuned, k)), 4) for k in start})
+
+# %% [markdown]
+# ### Before and after
+#
+# Both walks with `run_walk` (what `newtonjax walk --params` runs), 5 s in the short
+# version, 20 s in the full one. A walk that blows up raises `nj.DivergenceError` after
+# writing its outputs up to the blow-up; its `metrics` say whether the figure fell first.
+# (The start's failure depends on rounding: this compile may blow it up a little before
+# its torso is low enough to count as a fall, at 3.7 s in the tuning run's verify walk.)
+
+# %%
+WALK_S = 20.0 if FULL else 5.0
+walks = {}
+for label, p in (("start", start), ("tuned", tuned)):
+    try:
+        _, _, m = run_walk(seconds=WALK_S, params=p, out=OUT / f"walk_{label}", progress=False, force=True,
+                           fps=8, animation_seconds=None)
+    except nj.DivergenceError as err:
+        m = err.metrics
+    walks[label] = m
+    print(f"{label}: fell {m['fell']} (at {m['time_to_fall']} s), blew up {m['diverged']}, "
+          f"{m['distance']:.2f} m in {m['sim_time']:.2f} s, {m['steps']} steps")
+    display(Image(filename=str(OUT / f"walk_{label}" / "walk.gif")))
+failed = {k: m["fell"] or m["diverged"] for k, m in walks.items()}
+assert failed["start"] and not failed["tuned"], failed
+
+# %% [markdown]
+# ## The walk's Floquet multipliers (full version only)
+#
+# With `NEWTONJAX_NB_FULL=1`: the default walk's Floquet multipliers by `newtonjax
+# stability` (the stride map between touch-downs of the right foot, its Jacobian by forward
+# mode on the tangent space that keeps the joints and the standing feet; about 3 minutes).
+# The README's "Tuning" section has the figures, and why the tuned gait's stride map is not
+# yet smooth enough for them.
 
 # %%
 if FULL:
-    from controllers.biped_run import setup
-    from controllers.walking import WalkParams
-    from newtonjax_cli import main as cli
-
-    _, walk_program = setup()
-    walk_objective = tuning.Objective(tuning.Scenario(walk_program, n_steps=4000, dt=1e-3), [
-        tuning.Term("speed", target=0.15, scale=0.05),
-        tuning.Term("fall", kind="max", target=0.0, scale=0.1, weight=10.0),
-    ])
-    walk_space = tuning.ParamSpace(WalkParams(), [tuning.Bounded("time_in_air", 0.3, 0.9),
-                                                  tuning.Bounded("step_length", 0.15, 0.4)])
-    walk_result = tuning.tune(walk_objective, walk_space, solver="bfgs", autodiff="fwd", max_steps=4,
-                              progress=True, key_metrics=("speed", "fall"))
-    print("stop:", walk_result.stop_reason, "| loss", walk_result.history[0]["loss"], "->", walk_result.loss)
-    print({k: float(getattr(walk_result.params, k)) for k in walk_space.names})
     assert cli(["stability", "--out", str(OUT / "stability"), "--force"]) == 0
     display(Image(filename=str(OUT / "stability" / "multipliers.png")))
 else:
