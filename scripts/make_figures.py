@@ -77,7 +77,7 @@ def walk_stride(run: pathlib.Path, path: pathlib.Path, panels: int = 6):
     data = np.load(run / "trajectory.npz")
     metrics = json.loads((run / "metrics.json").read_text())
     model = nj.load_model("biped")
-    t, pos, quat = data["t"], data["pos"], data["quat"]
+    t = data["t"]
     left = [ti for ti, side in zip(metrics["heel_strike_times"], metrics["heel_strike_sides"]) if side == "left"]
     if len(left) >= 2:
         t0, t1 = left[-2], left[-1]
