@@ -105,8 +105,30 @@ def cmd_tune(args) -> int:
     return 0
 
 
+def check_stability_args(args) -> None:
+    """Refuse, before any work, the `stability` options no run can use (`UserError`)."""
+    from newtonjax_cli import UserError
+
+    for name, ok, want in (("dt", args.dt > 0, "positive"), ("max-stride", args.max_stride > 0, "positive"),
+                           ("fd-step", args.fd_step > 0, "positive"), ("perturb", args.perturb > 0, "positive"),
+                           ("strides", args.strides >= 1, "at least 1"),
+                           ("newton-steps", args.newton_steps >= 1, "at least 1"),
+                           ("return-strides", args.return_strides >= 1, "at least 1"),
+                           ("settle", args.settle >= 0, "0 or more"),
+                           ("fd-directions", args.fd_directions >= 0, "0 or more"),
+                           ("return-directions", args.return_directions >= 0, "0 or more"),
+                           ("show", args.show >= 0, "0 or more")):
+        if not ok:
+            raise UserError(f"--{name} must be {want}, got {getattr(args, name.replace('-', '_'))}")
+    min_steps = 200  # BipedStrideMap's: a touch-down in a stride's first steps is its own start
+    if round(args.max_stride / args.dt) <= min_steps:
+        raise UserError(f"--max-stride {args.max_stride:g} s is {min_steps} steps of --dt {args.dt:g} s or fewer: "
+                        f"the stride map skips touch-downs in a stride's first {min_steps} steps")
+
+
 def cmd_stability(args) -> int:
     """Floquet multipliers of the walk with a params file, printed and drawn against the unit circle."""
+    check_stability_args(args)
     import jax.numpy as jnp
     import numpy as np
 
@@ -265,4 +287,4 @@ def add_parsers(sub) -> None:
     s.set_defaults(func=cmd_stability)
 
 
-__all__ = ["add_parsers", "cmd_stability", "cmd_tune"]
+__all__ = ["add_parsers", "check_stability_args", "cmd_stability", "cmd_tune"]

@@ -475,3 +475,28 @@ def test_divergence_names_step_body_and_quantity(biped):
                           "constraint_error": traj.constraint_error.at[5].set(0.5)})
     assert _first_bad(blown, 0.1) == 5
     assert "joint constraint error 0.5" in str(_divergence(biped, blown, 5, 0, 1e-3, None, 0.1))
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["--dt", "0"], "--dt must be positive"),
+    (["--strides", "0"], "--strides must be at least 1"),
+    (["--max-stride", "-1"], "--max-stride must be positive"),
+    (["--max-stride", "0.1"], "skips touch-downs"),
+    (["--settle", "-1"], "--settle must be 0 or more"),
+    (["--fd-step", "0"], "--fd-step must be positive"),
+    (["--perturb=-1e-4"], "--perturb must be positive"),
+    (["--return-strides", "0"], "--return-strides must be at least 1"),
+])
+def test_stability_refuses_bad_options_before_running(tmp_path, capsys, args, needle):
+    out = tmp_path / "stab"
+    assert main(["stability", *args, "--out", str(out)]) == 2
+    assert needle in capsys.readouterr().err
+    assert not out.exists() or not any(out.iterdir())
+
+
+def test_stability_with_bad_params_exits_2_naming_the_file(tmp_path, capsys):
+    path = tmp_path / "p.json"
+    path.write_text('{"time_in_ari": 0.5}')
+    assert main(["stability", "--params", str(path), "--out", str(tmp_path / "stab")]) == 2
+    err = capsys.readouterr().err
+    assert "p.json" in err and "time_in_ari" in err and "did you mean 'time_in_air'" in err
