@@ -92,6 +92,20 @@ def test_every_solver_lowers_the_loss(solver):
     assert all(e["loss"] is not None for e in res.history)
 
 
+def test_nelder_mead_history_pairs_each_loss_with_its_parameters():
+    # Each entry's loss is the objective at that entry's parameters, and the result is the
+    # best entry (optimistix's own `state.best` pairs a value with another vertex).
+    obj = Rosenbrock()
+    res = tuning.tune(obj, SPACE2, solver="nelder_mead", max_steps=30, progress=False, simplex=0.5)
+    for e in res.history:
+        p = SPACE2.params(jnp.asarray(e["z"]))
+        assert e["loss"] == pytest.approx(float(obj.loss(p)[0]), rel=1e-12, abs=1e-300), e["iteration"]
+    best = min(res.history, key=lambda e: e["loss"])
+    assert res.loss == best["loss"] and res.loss == pytest.approx(float(obj.loss(res.params)[0]), rel=1e-12)
+    losses = [e["loss"] for e in res.history]
+    assert all(b <= a for a, b in zip(losses, losses[1:])), losses  # the best vertex never gets worse
+
+
 def test_nelder_mead_initial_simplex_is_the_size_asked_for():
     # Start at z = 0 (a = 0, b = 0 in the unbounded space): optimistix's default simplex
     # steps 2.5e-4 there; `simplex` sets one step for every unconstrained coordinate.

@@ -226,6 +226,25 @@ def _step(solver, fn, z, state, options):
     return solver.step(fn, z, None, options, state, frozenset())
 
 
+def _nm_consistent(state):
+    """A Nelder-Mead state whose best and worst vertices are the simplex's own.
+
+    optimistix 0.1.0's step takes `state.best` and `state.worst` as the new simplex's best
+    and worst values but the vertices at those indices in the simplex before the step. The
+    next step then reflects the wrong vertex and shrinks toward the wrong one, so the best
+    value can get worse (3.356 -> 3.409 on the Rosenbrock test), and a history recorded
+    from `state.best` paired each loss with other parameters: the biped's run recorded
+    0.004 at (0.469 s, 0.262 m), which score 0.018 and blow up at 8.6 s of a 20 s walk, and
+    `tune` returned them. Rebuilt here from `simplex` and `f_simplex` after every step."""
+    f = state.f_simplex
+    order = jnp.argsort(f)
+    ib, iw, i2 = order[0], order[-1], order[-2]
+    vertex = lambda i: jax.tree.map(lambda x: x[i], state.simplex)  # noqa: E731
+    return eqx.tree_at(lambda s: (s.best, s.worst, s.second_worst_val), state,
+                       ((f[ib], vertex(ib), ib.astype(state.best[2].dtype)),
+                        (f[iw], vertex(iw), iw.astype(state.worst[2].dtype)), f[i2]))
+
+
 def _run_stage(obj, space, z, solver_name, stage, s_index, iteration, rtol, atol, autodiff, report, history,
                history_path, max_rejections, t_start, simplex=None):
     """One horizon stage. Returns `(z, next iteration, evaluations, reason, best entry)`."""
@@ -276,9 +295,11 @@ def _run_stage(obj, space, z, solver_name, stage, s_index, iteration, rtol, atol
     for k in range(stage.max_steps + 1):  # the first step only evaluates the start
         z_new, state, _ = step(z, state)
         if solver_name == "nelder_mead":
+            state = _nm_consistent(state)
+            z_new = state.best[1]
             n_eval = (space.size + 1) if k == 0 else 2 + (space.size + 1) * int(state.stats.n_shrink)
             evals += n_eval
-            f_best, z_best, _ = state.best
+            f_best, z_best, _ = state.best  # made consistent by `_nm_consistent`
             loss, gnorm = float(f_best), float("nan")
             accepted = True
             aux = state.aux if k > 0 else None  # the metrics of the last vertex tried
