@@ -74,7 +74,7 @@ def cmd_tune(args) -> int:
                           "params": cfg.space.as_dict(params)}
     if cfg.verify_seconds and cfg.name == "walk":
         from controllers.biped_run import run_walk
-        from newtonjax._run import DivergenceError
+        from newtonjax import DivergenceError
 
         for label, params in (("before", cfg.params0), ("after", result.params)):
             try:  # a start that blows up is what a tuning run starts from: record it, go on
@@ -108,6 +108,7 @@ def cmd_tune(args) -> int:
 def check_stability_args(args) -> None:
     """Refuse, before any work, the `stability` options no run can use (`UserError`)."""
     from newtonjax_cli import UserError
+    from tuning._stability import MIN_STRIDE_STEPS
 
     for name, ok, want in (("dt", args.dt > 0, "positive"), ("max-stride", args.max_stride > 0, "positive"),
                            ("fd-step", args.fd_step > 0, "positive"), ("perturb", args.perturb > 0, "positive"),
@@ -120,10 +121,9 @@ def check_stability_args(args) -> None:
                            ("show", args.show >= 0, "0 or more")):
         if not ok:
             raise UserError(f"--{name} must be {want}, got {getattr(args, name.replace('-', '_'))}")
-    min_steps = 200  # BipedStrideMap's: a touch-down in a stride's first steps is its own start
-    if round(args.max_stride / args.dt) <= min_steps:
-        raise UserError(f"--max-stride {args.max_stride:g} s is {min_steps} steps of --dt {args.dt:g} s or fewer: "
-                        f"the stride map skips touch-downs in a stride's first {min_steps} steps")
+    if round(args.max_stride / args.dt) <= MIN_STRIDE_STEPS:
+        raise UserError(f"--max-stride {args.max_stride:g} s is {MIN_STRIDE_STEPS} steps of --dt {args.dt:g} s or "
+                        f"fewer: the stride map skips touch-downs in a stride's first {MIN_STRIDE_STEPS} steps")
 
 
 def cmd_stability(args) -> int:

@@ -163,8 +163,15 @@ def vector_bodies(x, n_bodies: int, ref_x) -> BodyState:
     return BodyState(pos, quat, vel, omega)
 
 
+# A touch-down counts after the foot was off the ground this long (s): the walk switches a
+# standing foot's contacts off for a step at lift-off and logs a touch-down as they come back.
+MIN_AIR = 0.05
+# Steps of a stride in which `BipedStrideMap` ignores touch-downs (its own start's).
+MIN_STRIDE_STEPS = 200
+
+
 def touchdown_sections(model, traj, side: str = "right", count: int = 2, from_end: bool = False,
-                       min_air: float = 0.05):
+                       min_air: float = MIN_AIR):
     """The section vectors (`body_vector`, x relative to the foot's body) at touch-downs of
     one foot in a recorded trajectory: the first (or, `from_end`, last) `count` records where
     a slot of that foot touched down after all of them were off for at least `min_air`
@@ -213,7 +220,7 @@ class BipedStrideMap:
     """
 
     def __init__(self, program, params, dt: float, *, side: str = "right", n_max: int = 4000,
-                 min_steps: int = 200, pushes=(), loop: str = "scan", min_air: float = 0.05):
+                 min_steps: int = MIN_STRIDE_STEPS, pushes=(), loop: str = "scan", min_air: float = MIN_AIR):
         if loop not in ("scan", "while"):
             raise ValueError(f"loop must be 'scan' (any autodiff) or 'while' (stops at the touch-down; "
                              f"forward mode only), not {loop!r}")
