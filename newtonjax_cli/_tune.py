@@ -126,6 +126,36 @@ def check_stability_args(args) -> None:
                         f"fewer: the stride map skips touch-downs in a stride's first {MIN_STRIDE_STEPS} steps")
 
 
+def stability_report(data: dict, show: int = 12) -> str:
+    """The terminal report of `newtonjax stability`, from what it writes to stability.json."""
+    import numpy as np
+
+    mu = np.asarray(data["multipliers_real"]) + 1j * np.asarray(data["multipliers_imag"])
+    rho, kept, ret = data["spectral_radius"], data["contacts_kept"], data["return_map"]
+
+    def one_return(dist, lost):
+        text = " -> ".join(f"{d:.2e}" for d in dist)
+        return text + (f" -> no touch-down at stride {lost}" if lost else "")
+    returns = "; ".join(one_return(d, l) for d, l in zip(ret["distances"], ret.get("lost", [None] * len(ret["distances"]))))
+    lines = [f"newtonjax stability: {data['params'] or 'default parameters'} ({data['side']} foot touch-downs)",
+             _table([("stride time", f"{data['stride_time']:.3f} s"),
+                     ("periodicity residual |P(x) - x|", " -> ".join(f"{r:.3e}" for r in data["settle_residuals"])),
+                     ("fixed point", data["fixed_point"]),
+                     ("tangent space", f"{data['tangent_dimension']} directions (of {data['section_dimension']}: "
+                                       "joints, unit quaternions"
+                                       + (f", {len(kept)} contact points kept)" if kept else ")")),
+                     ("spectral radius",
+                      f"{rho:.4f} ({'stable: all inside the unit circle' if rho < 1 else 'NOT stable'})"),
+                     ("off the tangent space", f"{data['off_tangent']:.2e} of |dP/dx B|"),
+                     (f"FD check (rel. error of J v, h {data['fd_step']:g})",
+                      ", ".join(f"{e:.2e}" for e in data["fd_relative_errors"]) or "not run"),
+                     (f"return map (start {ret['perturbation']:g} off)", returns or "not run"),
+                     ("wall time", f"{data['wall_time']:.1f} s")]),
+             "  multipliers (|mu|, largest first):"]
+    lines += [f"    {m.real:+.5f} {m.imag:+.5f}i   |mu| = {abs(m):.5f}" for m in mu[:show]]
+    return "\n".join(lines)
+
+
 def cmd_stability(args) -> int:
     """Floquet multipliers of the walk with a params file, printed and drawn against the unit circle."""
     check_stability_args(args)
@@ -161,19 +191,22 @@ def cmd_stability(args) -> int:
     x0 = smap.section(tmpl)
     P = jax.jit(lambda x: smap(x))
 
-    def stride(x):
+    class NoTouchdown(ValueError):
+        pass
+
+    def stride(x, what):
         y, aux = P(x)
         if not bool(aux["found"]):
-            raise ValueError("a stride from the sampled touch-down found no next touch-down within "
-                             f"{args.max_stride:g} s: the gait is not periodic")
+            raise NoTouchdown(f"{what}: no next touch-down of the {args.side} foot within {args.max_stride:g} s "
+                              "(the gait does not repeat from that state)")
         return y, aux
 
     # The walk's own touch-down, then `--settle` strides of the map: a contracting gait
     # closes in on its fixed point, and the residuals show how fast.
-    x1, aux = stride(x0)
+    x1, aux = stride(x0, "the stride from the walk's touch-down")
     residuals = [float(jnp.linalg.norm(x1 - x0))]
-    for _ in range(args.settle):
-        x0, (x1, aux) = x1, stride(x1)
+    for k in range(args.settle):
+        x0, (x1, aux) = x1, stride(x1, f"settling stride {k + 1} of {args.settle}")
         residuals.append(float(jnp.linalg.norm(x1 - x0)))
     residual = residuals[-1]
     result = "not run (--fixed-point finds it)"
@@ -191,54 +224,48 @@ def cmd_stability(args) -> int:
     mu = multipliers(J)
     off_tangent = float(np.linalg.norm(JB - B @ J) / max(np.linalg.norm(JB), 1e-300))
     rng = np.random.default_rng(0)
-    y_star = np.asarray(stride(x_star)[0])
+    y_star = np.asarray(stride(x_star, "the stride from the fixed point")[0])
     fd_rows = []
     for k in range(args.fd_directions):
         c = rng.standard_normal(B.shape[1])
         c /= np.linalg.norm(c)
         v, h = B @ c, args.fd_step
-        fd = (np.asarray(stride(x_star + h * v)[0]) - np.asarray(stride(x_star - h * v)[0])) / (2 * h)
+        fd = (np.asarray(stride(x_star + h * v, f"FD check, direction {k + 1}, +h")[0])
+              - np.asarray(stride(x_star - h * v, f"FD check, direction {k + 1}, -h")[0])) / (2 * h)
         ad = JB @ c
         fd_rows.append(float(np.linalg.norm(fd - ad) / max(np.linalg.norm(ad), 1e-300)))
     # The nonlinear check: start `--perturb` off the fixed point along random tangent
     # directions and follow the strides; a stable gait comes back.
-    returns = []
+    # A perturbed start from which a stride finds no touch-down (the figure falls or
+    # stands still) is a result, not an error: its stride number is recorded in `lost`.
+    returns, lost = [], []
     for k in range(args.return_directions):
         c = rng.standard_normal(B.shape[1])
         x = x_star + args.perturb * (B @ c) / np.linalg.norm(c)
-        dist = [args.perturb]
-        for _ in range(args.return_strides):
-            x = np.asarray(stride(x)[0])
+        dist, lost_at = [args.perturb], None
+        for j in range(args.return_strides):
+            try:
+                x = np.asarray(stride(x, f"return-map check, direction {k + 1}, stride {j + 1}")[0])
+            except NoTouchdown:
+                lost_at = j + 1
+                break
             dist.append(float(np.linalg.norm(x - y_star)))
         returns.append(dist)
+        lost.append(lost_at)
     wall = time.perf_counter() - t0
     rho = float(np.max(np.abs(mu)))
     data = {"params": args.params, "side": args.side, "dt": args.dt, "strides_before": args.strides,
             "stride_time": float(aux["stride_time"]), "periodicity_residual": residual,
             "settle_residuals": residuals, "fixed_point": result,
-            "tangent_dimension": int(B.shape[1]), "contacts_kept": kept,
+            "section_dimension": int(x0.size), "tangent_dimension": int(B.shape[1]), "contacts_kept": kept,
             "off_tangent": off_tangent,
             "multipliers_real": [float(m.real) for m in mu],
             "multipliers_imag": [float(m.imag) for m in mu], "spectral_radius": rho, "stable": rho < 1,
             "fd_relative_errors": fd_rows, "fd_step": args.fd_step,
-            "return_map": {"perturbation": args.perturb, "distances": returns}, "wall_time": wall}
+            "return_map": {"perturbation": args.perturb, "distances": returns, "lost": lost}, "wall_time": wall}
     save_json(js, data, force=args.force)
     plot_multipliers(mu, png, force=args.force)
-    print(f"newtonjax stability: {args.params or 'default parameters'} ({args.side} foot touch-downs)")
-    print(_table([("stride time", f"{data['stride_time']:.3f} s"),
-                  ("periodicity residual |P(x) - x|", " -> ".join(f"{r:.3e}" for r in residuals)),
-                  ("fixed point", result),
-                  ("tangent space", f"{B.shape[1]} directions (of {x0.size}: joints, unit quaternions"
-                                    + (f", {len(smap.touching)} contact points kept)" if len(smap.touching) else ")")),
-                  ("spectral radius", f"{rho:.4f} ({'stable: all inside the unit circle' if rho < 1 else 'NOT stable'})"),
-                  ("off the tangent space", f"{off_tangent:.2e} of |dP/dx B|"),
-                  (f"FD check (rel. error of J v, h {args.fd_step:g})", ", ".join(f"{e:.2e}" for e in fd_rows) or "not run"),
-                  (f"return map (start {args.perturb:g} off)",
-                   "; ".join(" -> ".join(f"{d:.2e}" for d in r) for r in returns) or "not run"),
-                  ("wall time", f"{wall:.1f} s")]))
-    print("  multipliers (|mu|, largest first):")
-    for m in mu[: args.show]:
-        print(f"    {m.real:+.5f} {m.imag:+.5f}i   |mu| = {abs(m):.5f}")
+    print(stability_report(data, show=args.show))
     print(f"wrote {png} and {js}")
     return 0
 
@@ -287,4 +314,4 @@ def add_parsers(sub) -> None:
     s.set_defaults(func=cmd_stability)
 
 
-__all__ = ["add_parsers", "check_stability_args", "cmd_stability", "cmd_tune"]
+__all__ = ["add_parsers", "check_stability_args", "cmd_stability", "cmd_tune", "stability_report"]

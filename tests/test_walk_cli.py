@@ -500,3 +500,27 @@ def test_stability_with_bad_params_exits_2_naming_the_file(tmp_path, capsys):
     assert main(["stability", "--params", str(path), "--out", str(tmp_path / "stab")]) == 2
     err = capsys.readouterr().err
     assert "p.json" in err and "time_in_ari" in err and "did you mean 'time_in_air'" in err
+
+
+def test_stability_report_reads_only_what_stability_json_holds():
+    """The report is printed from the saved record (a run's minutes are not lost to a
+    printing slip): every figure shows, a lost return stride says where."""
+    from newtonjax_cli._tune import stability_report
+
+    data = {"params": "p.json", "side": "right", "stride_time": 5.028, "settle_residuals": [3e-4, 2e-4],
+            "fixed_point": "not run (--fixed-point finds it)", "section_dimension": 117,
+            "tangent_dimension": 53, "contacts_kept": [4, 5, 6, 7], "off_tangent": 1.5e-9,
+            "multipliers_real": [0.93, -0.5, 0.1], "multipliers_imag": [0.2, 0.0, 0.0],
+            "spectral_radius": float(abs(0.93 + 0.2j)), "fd_relative_errors": [2e-3], "fd_step": 1e-5,
+            "return_map": {"perturbation": 1e-4, "distances": [[1e-4, 5e-5, 2e-5], [1e-4, 3e-3]],
+                           "lost": [None, 2]},
+            "wall_time": 201.0}
+    text = stability_report(data, show=2)
+    assert "p.json (right foot touch-downs)" in text
+    assert "5.028 s" in text and "3.000e-04 -> 2.000e-04" in text
+    assert "53 directions (of 117" in text and "4 contact points kept" in text
+    assert "0.9513 (stable: all inside the unit circle)" in text
+    assert "1.00e-04 -> 5.00e-05 -> 2.00e-05; 1.00e-04 -> 3.00e-03 -> no touch-down at stride 2" in text
+    assert "+0.93000 +0.20000i" in text and "-0.50000" in text and "+0.10000" not in text  # show=2
+    data["spectral_radius"] = 1.2
+    assert "1.2000 (NOT stable)" in stability_report(data)
