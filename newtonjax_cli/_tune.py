@@ -126,6 +126,30 @@ def check_stability_args(args) -> None:
                         f"fewer: the stride map skips touch-downs in a stride's first {MIN_STRIDE_STEPS} steps")
 
 
+def stability_verdict(rho, fd_gains, returns, lost, perturb):
+    """`(stable, why)`: the multipliers (AD, on the section's tangent space) inside the unit
+    circle, and the map itself agreeing: every finite-difference quotient |P(x + h v) -
+    P(x - h v)| / 2h (|v| = 1) below 1, and every return-map start ending closer to the
+    cycle than it began. The multipliers alone follow the strides' sequence of contact
+    modes and transitions at the fixed point; where a perturbation changes that sequence
+    the map jumps, the quotients and the returns show it, and the gait is not shown stable."""
+    if not rho < 1:
+        return False, f"not stable: spectral radius {rho:.4g} >= 1"
+    if not fd_gains and not returns:
+        return True, "stable by the multipliers alone (no FD or return-map check run)"
+    bad_fd = [k + 1 for k, g in enumerate(fd_gains) if not g < 1]
+    gone = [k + 1 for k, (d, l) in enumerate(zip(returns, lost)) if l is not None or not d[-1] < perturb]
+    if bad_fd or gone:
+        parts = []
+        if bad_fd:
+            parts.append(f"the map is not smooth there: FD quotients >= 1 along direction(s) "
+                         f"{', '.join(map(str, bad_fd))}")
+        if gone:
+            parts.append(f"perturbed start(s) {', '.join(map(str, gone))} did not come back")
+        return False, "not shown: multipliers inside the unit circle, but " + "; ".join(parts)
+    return True, "stable: all multipliers inside the unit circle, and the map's FD quotients and returns agree"
+
+
 def stability_report(data: dict, show: int = 12) -> str:
     """The terminal report of `newtonjax stability`, from what it writes to stability.json."""
     import numpy as np
@@ -145,12 +169,14 @@ def stability_report(data: dict, show: int = 12) -> str:
                                        "joints, unit quaternions"
                                        + (f", {len(kept)} contact points kept)" if kept else ")")),
                      ("spectral radius",
-                      f"{rho:.4f} ({'stable: all inside the unit circle' if rho < 1 else 'NOT stable'})"),
+                      f"{rho:.4f} ({'inside the unit circle' if rho < 1 else 'NOT inside the unit circle'})"),
                      ("off the tangent space", f"{data['off_tangent']:.2e} of |dP/dx B|"),
                      (f"FD check (rel. error of J v, h {data['fd_step']:g})",
                       ", ".join(f"{e:.2e}" for e in data["fd_relative_errors"]) or "not run"),
+                     ("FD quotients |dP v| (|v| = 1)", ", ".join(f"{g:.2e}" for g in data.get("fd_gains", [])) or "not run"),
                      (f"return map (start {ret['perturbation']:g} off)", returns or "not run"),
-                     ("wall time", f"{data['wall_time']:.1f} s")]),
+                     ("wall time", f"{data['wall_time']:.1f} s"),
+                     ("verdict", data.get("verdict", "stable" if data["stable"] else "not stable"))]),
              "  multipliers (|mu|, largest first):"]
     lines += [f"    {m.real:+.5f} {m.imag:+.5f}i   |mu| = {abs(m):.5f}" for m in mu[:show]]
     return "\n".join(lines)
@@ -225,7 +251,7 @@ def cmd_stability(args) -> int:
     off_tangent = float(np.linalg.norm(JB - B @ J) / max(np.linalg.norm(JB), 1e-300))
     rng = np.random.default_rng(0)
     y_star = np.asarray(stride(x_star, "the stride from the fixed point")[0])
-    fd_rows = []
+    fd_rows, fd_gains = [], []
     for k in range(args.fd_directions):
         c = rng.standard_normal(B.shape[1])
         c /= np.linalg.norm(c)
@@ -234,6 +260,7 @@ def cmd_stability(args) -> int:
               - np.asarray(stride(x_star - h * v, f"FD check, direction {k + 1}, -h")[0])) / (2 * h)
         ad = JB @ c
         fd_rows.append(float(np.linalg.norm(fd - ad) / max(np.linalg.norm(ad), 1e-300)))
+        fd_gains.append(float(np.linalg.norm(fd)))  # |v| = 1
     # The nonlinear check: start `--perturb` off the fixed point along random tangent
     # directions and follow the strides; a stable gait comes back.
     # A perturbed start from which a stride finds no touch-down (the figure falls or
@@ -254,14 +281,16 @@ def cmd_stability(args) -> int:
         lost.append(lost_at)
     wall = time.perf_counter() - t0
     rho = float(np.max(np.abs(mu)))
+    verdict = stability_verdict(rho, fd_gains, returns, lost, args.perturb)
     data = {"params": args.params, "side": args.side, "dt": args.dt, "strides_before": args.strides,
             "stride_time": float(aux["stride_time"]), "periodicity_residual": residual,
             "settle_residuals": residuals, "fixed_point": result,
             "section_dimension": int(x0.size), "tangent_dimension": int(B.shape[1]), "contacts_kept": kept,
             "off_tangent": off_tangent,
             "multipliers_real": [float(m.real) for m in mu],
-            "multipliers_imag": [float(m.imag) for m in mu], "spectral_radius": rho, "stable": rho < 1,
-            "fd_relative_errors": fd_rows, "fd_step": args.fd_step,
+            "multipliers_imag": [float(m.imag) for m in mu], "spectral_radius": rho,
+            "linear_stable": rho < 1, "stable": verdict[0], "verdict": verdict[1],
+            "fd_relative_errors": fd_rows, "fd_gains": fd_gains, "fd_step": args.fd_step,
             "return_map": {"perturbation": args.perturb, "distances": returns, "lost": lost}, "wall_time": wall}
     save_json(js, data, force=args.force)
     plot_multipliers(mu, png, force=args.force)
@@ -314,4 +343,4 @@ def add_parsers(sub) -> None:
     s.set_defaults(func=cmd_stability)
 
 
-__all__ = ["add_parsers", "check_stability_args", "cmd_stability", "cmd_tune", "stability_report"]
+__all__ = ["add_parsers", "check_stability_args", "cmd_stability", "cmd_tune", "stability_report", "stability_verdict"]

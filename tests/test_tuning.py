@@ -236,8 +236,10 @@ def test_committed_configs_load():
 
     arm = load_config(root / "tune_arm.toml")
     assert arm.name == "arm" and arm.space.names == ("reach_duration", "tracking")
-    for name in ("tune_walk.toml", "tune_walk_nm.toml", "tune_walk_time_in_air.toml"):
-        data = __import__("tomllib").loads((root / name).read_text())
+    walks = sorted(root.glob("tune_walk*.toml"))
+    assert {"tune_walk.toml", "tune_walk_time_in_air.toml", "tune_walk_time_in_air_bfgs.toml"} <= {p.name for p in walks}
+    for path in walks:
+        data = __import__("tomllib").loads(path.read_text())
         assert data["problem"]["name"] == "walk" and data["params"] and data["objective"]
 
 

@@ -511,7 +511,8 @@ def test_stability_report_reads_only_what_stability_json_holds():
             "fixed_point": "not run (--fixed-point finds it)", "section_dimension": 117,
             "tangent_dimension": 53, "contacts_kept": [4, 5, 6, 7], "off_tangent": 1.5e-9,
             "multipliers_real": [0.93, -0.5, 0.1], "multipliers_imag": [0.2, 0.0, 0.0],
-            "spectral_radius": float(abs(0.93 + 0.2j)), "fd_relative_errors": [2e-3], "fd_step": 1e-5,
+            "spectral_radius": float(abs(0.93 + 0.2j)), "fd_relative_errors": [2e-3], "fd_gains": [0.9],
+            "fd_step": 1e-5, "stable": False, "verdict": "not shown: because",
             "return_map": {"perturbation": 1e-4, "distances": [[1e-4, 5e-5, 2e-5], [1e-4, 3e-3]],
                            "lost": [None, 2]},
             "wall_time": 201.0}
@@ -519,8 +520,24 @@ def test_stability_report_reads_only_what_stability_json_holds():
     assert "p.json (right foot touch-downs)" in text
     assert "5.028 s" in text and "3.000e-04 -> 2.000e-04" in text
     assert "53 directions (of 117" in text and "4 contact points kept" in text
-    assert "0.9513 (stable: all inside the unit circle)" in text
+    assert "0.9513 (inside the unit circle)" in text and "not shown: because" in text and "9.00e-01" in text
     assert "1.00e-04 -> 5.00e-05 -> 2.00e-05; 1.00e-04 -> 3.00e-03 -> no touch-down at stride 2" in text
     assert "+0.93000 +0.20000i" in text and "-0.50000" in text and "+0.10000" not in text  # show=2
     data["spectral_radius"] = 1.2
-    assert "1.2000 (NOT stable)" in stability_report(data)
+    assert "1.2000 (NOT inside the unit circle)" in stability_report(data)
+
+
+def test_stability_verdict_needs_the_map_to_agree_with_its_multipliers():
+    from newtonjax_cli._tune import stability_verdict
+
+    ok = ([[1e-4, 1e-6, 2e-7]], [None])
+    assert stability_verdict(0.01, [0.02, 0.01], *ok, 1e-4)[0]
+    assert not stability_verdict(1.01, [0.02], *ok, 1e-4)[0]
+    # Tiny multipliers, but the map jumps (a perturbation changes the contact sequence).
+    stable, why = stability_verdict(0.0025, [3.0, 0.5], *ok, 1e-4)
+    assert not stable and "not smooth" in why and "direction(s) 1" in why
+    stable, why = stability_verdict(0.0025, [0.1], [[1e-4, 47.0]], [2], 1e-4)
+    assert not stable and "start(s) 1 did not come back" in why
+    assert not stability_verdict(0.0025, [0.1], [[1e-4, 2e-4, 3e-4]], [None], 1e-4)[0]  # drifting away
+    stable, why = stability_verdict(0.5, [], [], [], 1e-4)
+    assert stable and "alone" in why
