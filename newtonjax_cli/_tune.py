@@ -145,7 +145,8 @@ def stability_verdict(rho, fd_gains, returns, lost, perturb):
             parts.append(f"the map is not smooth there: FD quotients >= 1 along direction(s) "
                          f"{', '.join(map(str, bad_fd))}")
         if gone:
-            parts.append(f"perturbed start(s) {', '.join(map(str, gone))} did not come back")
+            parts.append(f"perturbed start(s) {', '.join(map(str, gone))} not back closer than they began "
+                         "after the strides followed")
         return False, "not shown: multipliers inside the unit circle, but " + "; ".join(parts)
     return True, "stable: all multipliers inside the unit circle, and the map's FD quotients and returns agree"
 
@@ -296,7 +297,7 @@ def cmd_stability(args) -> int:
     plot_multipliers(mu, png, force=args.force)
     print(stability_report(data, show=args.show))
     print(f"wrote {png} and {js}")
-    return 0
+    return 1 if args.check and not data["stable"] else 0
 
 
 def add_parsers(sub) -> None:
@@ -338,6 +339,8 @@ def add_parsers(sub) -> None:
     s.add_argument("--return-directions", type=int, default=2, help="random directions of the return-map check")
     s.add_argument("--return-strides", type=int, default=2, help="strides followed in the return-map check")
     s.add_argument("--show", type=int, default=12, help="multipliers printed")
+    s.add_argument("--check", action="store_true",
+                   help="exit with status 1 unless the verdict is stable (multipliers, FD quotients and returns)")
     s.add_argument("--out", default="out/stability", metavar="DIR")
     s.add_argument("--force", action="store_true")
     s.set_defaults(func=cmd_stability)

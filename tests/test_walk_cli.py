@@ -537,7 +537,60 @@ def test_stability_verdict_needs_the_map_to_agree_with_its_multipliers():
     stable, why = stability_verdict(0.0025, [3.0, 0.5], *ok, 1e-4)
     assert not stable and "not smooth" in why and "direction(s) 1" in why
     stable, why = stability_verdict(0.0025, [0.1], [[1e-4, 47.0]], [2], 1e-4)
-    assert not stable and "start(s) 1 did not come back" in why
+    assert not stable and "start(s) 1 not back closer" in why
     assert not stability_verdict(0.0025, [0.1], [[1e-4, 2e-4, 3e-4]], [None], 1e-4)[0]  # drifting away
     stable, why = stability_verdict(0.5, [], [], [], 1e-4)
     assert stable and "alone" in why
+
+
+class _LinearStrideMap:
+    """A stand-in for `BipedStrideMap`: x -> a x (a fixed point at 0), found unless the
+    state is past `lose_at` (a start the map cannot step from)."""
+
+    gain, lose_at = 0.5, np.inf
+
+    def __init__(self, program, params, dt, **kw):
+        self.n_max = kw["n_max"]
+
+    def find_template(self, n_strides):
+        return "template", True
+
+    def section(self, tmpl):
+        return jnp.zeros(4)
+
+    def __call__(self, x):
+        found = jnp.max(jnp.abs(x)) < self.lose_at
+        return self.gain * x, {"found": found, "stride_time": jnp.asarray(1.25)}
+
+    def tangent_basis(self, x, contacts=True):
+        return np.eye(4)[:, :3]
+
+    def touching_slots(self, x):
+        return np.array([1, 2])
+
+
+@pytest.mark.parametrize("gain, lose_at, stable", [(0.5, np.inf, True), (1.5, np.inf, False), (0.5, 5e-5, False)])
+def test_stability_command_end_to_end_on_a_stand_in_map(tmp_path, capsys, monkeypatch, gain, lose_at, stable):
+    """The command's whole flow (template, settle, tangent Jacobian, FD and return checks,
+    verdict, files, `--check`) on a linear map instead of the biped's minutes-long one."""
+    import controllers.biped_run
+    import tuning
+
+    monkeypatch.setattr(controllers.biped_run, "setup", lambda *a, **k: (None, None))
+    monkeypatch.setattr(tuning, "BipedStrideMap", type("M", (_LinearStrideMap,), {"gain": gain, "lose_at": lose_at}))
+    out = tmp_path / "stab"
+    rc = main(["stability", "--out", str(out), "--check", "--return-strides", "3"])
+    text = capsys.readouterr().out
+    assert rc == (0 if stable else 1)
+    data = json.loads((out / "stability.json").read_text())
+    assert (out / "multipliers.png").stat().st_size > 0
+    assert data["stable"] is stable and data["linear_stable"] is (gain < 1)
+    assert data["multipliers_real"] == pytest.approx([gain] * 3) and data["stride_time"] == 1.25
+    assert data["fd_gains"] == pytest.approx([gain] * 2) and data["contacts_kept"] == [1, 2]
+    assert data["section_dimension"] == 4 and data["tangent_dimension"] == 3
+    if lose_at < 1:
+        assert data["return_map"]["lost"] == [1, 1] and "not back closer" in data["verdict"]
+    else:
+        assert data["return_map"]["lost"] == [None, None]
+        assert data["return_map"]["distances"][0] == pytest.approx([1e-4 * gain ** k for k in range(4)])
+    assert data["verdict"] in text and "2 contact points kept" in text
