@@ -15,6 +15,7 @@ import sys
 import textwrap
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -90,6 +91,42 @@ def test_every_solver_lowers_the_loss(solver):
     assert start == pytest.approx(4.0)  # (1 - (-1))^2 + 100 (1 - 1)^2
     assert res.loss < 0.5 * start
     assert all(e["loss"] is not None for e in res.history)
+
+
+@pytest.mark.parametrize("solver", ["bfgs", "lm"])
+def test_forward_mode_tuning_follows_the_reverse_mode_path(solver):
+    runs = [tuning.tune(Rosenbrock(), SPACE2, solver=solver, max_steps=15, autodiff=mode, progress=False)
+            for mode in ("bwd", "fwd")]
+    bwd, fwd = ([e["loss"] for e in r.history] for r in runs)
+    assert len(bwd) == len(fwd) and bwd[-1] < 0.5 * bwd[0]
+    np.testing.assert_allclose(fwd, bwd, rtol=1e-9)
+
+
+def test_forward_jacobian_keeps_only_the_jacobian_for_the_linear_map():
+    """optimistix linearises the loss; through `_ForwardJacobian` the linear map holds the
+    Jacobian, not a tape of the rollout (here a 1000-step scan), and its gradient is
+    reverse mode's."""
+    from tuning._tune import _ForwardJacobian
+
+    def rollout(z, args):
+        def step(x, _):
+            return x + 1e-3 * jnp.sin(z[0] * x + z[1]), None
+        x, _ = jax.lax.scan(step, jnp.ones(3), None, length=1000)
+        loss = jnp.sum(x * x)
+        return loss, {"loss": loss, "metrics": {"x0": x[0]}}
+
+    z = jnp.array([0.7, -0.2])
+    wrapped = _ForwardJacobian(rollout)
+    linearize = jax.jit(lambda f, y: jax.linearize(lambda w: f(w, None), y), static_argnums=0)
+    (loss, aux), lin = linearize(wrapped, z)
+    (loss0, aux0), lin0 = linearize(rollout, z)
+    assert float(loss) == float(loss0) and float(aux["metrics"]["x0"]) == float(aux0["metrics"]["x0"])
+    stored = lambda f: sum(np.asarray(c).size for c in jax.tree.leaves(f))  # noqa: E731
+    assert stored(lin) <= 2 * 3 < 1000 < stored(lin0)  # the Jacobian (loss, loss, x0 by 2), against a tape
+    g = jax.jacfwd(lambda t: lin(t)[0])(z)
+    np.testing.assert_allclose(g, jax.grad(lambda y: rollout(y, None)[0])(z), rtol=1e-12)
+    np.testing.assert_allclose(jax.jacfwd(lambda t: lin(t)[1]["metrics"]["x0"])(z),
+                               jax.grad(lambda y: rollout(y, None)[1]["metrics"]["x0"])(z), rtol=1e-12)
 
 
 def test_nelder_mead_history_pairs_each_loss_with_its_parameters():

@@ -134,8 +134,9 @@ def tune(objective: Objective, space: ParamSpace, params0=None, *, solver: str =
     - `stages`: horizon continuation (`Stage`s of growing `n_steps`); default one stage of
         the scenario's horizon and `max_steps` iterations.
     - `rtol`, `atol`: the solvers' termination tolerances.
-    - `autodiff`: "bwd" (reverse mode) or "fwd" (forward mode) for the gradient (BFGS,
-        L-BFGS-B; Levenberg-Marquardt's Jacobian is forward mode... as optimistix does it).
+    - `autodiff`: "bwd" (reverse mode) or "fwd" (forward mode: one tangent per parameter,
+        no stored tape; `_ForwardJacobian`) for the gradient of BFGS and L-BFGS-B and the
+        Jacobian of Levenberg-Marquardt ("bwd": as optimistix does it).
     - `progress`: print a line per iteration on stderr (or a callable taking each history
         entry); `key_metrics`: the metric names the line shows.
     - `history_path`: save the history there (JSON) after every iteration.
@@ -216,6 +217,34 @@ class _Fn(eqx.Module):
         return self.objective.residuals(params, args) if self.residuals else self.objective.loss(params, args)
 
 
+class _ForwardJacobian(eqx.Module):
+    """`fn` whose derivative is its forward-mode Jacobian in `z`: one tangent per parameter
+    (vmapped `jax.jvp`), then a matrix product. optimistix takes gradients by
+    `jax.linearize`, which keeps every step's residuals of a rollout for the linear map
+    (a 5 s walk in BFGS with `autodiff_mode="fwd"` grew to 22 GB); here the only residual
+    is the Jacobian itself, of size (outputs x parameters), and the rollout's memory is
+    that of the forward pass."""
+
+    fn: _Fn
+
+    def __call__(self, z, args):
+        fn = self.fn
+
+        @jax.custom_jvp
+        def f(y):
+            return fn(y, args)
+
+        @f.defjvp
+        def f_jvp(primals, tangents):
+            (y,), (t,) = primals, tangents
+            basis = jnp.eye(y.size, dtype=y.dtype).reshape((y.size,) + y.shape)
+            outs, douts = jax.vmap(lambda v: jax.jvp(lambda w: fn(w, args), (y,), (v,)))(basis)
+            out = jax.tree.map(lambda o: o[0], outs)
+            return out, jax.tree.map(lambda d: jnp.tensordot(t.ravel(), d, axes=1), douts)
+
+        return f(z)
+
+
 @eqx.filter_jit
 def _init(solver, fn, z, options, f_struct, aux_struct):
     return solver.init(fn, z, None, options, f_struct, aux_struct, frozenset())
@@ -278,6 +307,8 @@ def _run_stage(obj, space, z, solver_name, stage, s_index, iteration, rtol, atol
 
     use_residuals = solver_name == "lm"
     fn = _Fn(obj, space, use_residuals)
+    if autodiff == "fwd" and solver_name in ("bfgs", "lm"):
+        fn = _ForwardJacobian(fn)
     solver = _solver(solver_name, rtol, atol, simplex)
     options = {"autodiff_mode": autodiff} if solver_name == "bfgs" else {}
     f_struct, aux_struct = jax.eval_shape(lambda zz: fn(zz, None), z)
