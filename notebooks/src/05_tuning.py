@@ -15,6 +15,7 @@
 # and adds the walking gait's Floquet multipliers (the `newtonjax stability` command).
 
 # %%
+import json
 import os
 import pathlib
 import tempfile
@@ -254,12 +255,16 @@ assert failed["start"] and not failed["tuned"], failed
 # With `NEWTONJAX_NB_FULL=1`: the default walk's Floquet multipliers by `newtonjax
 # stability` (the stride map between touch-downs of the right foot, its Jacobian by forward
 # mode on the tangent space that keeps the joints and the standing feet; about 3 minutes).
-# The README's "Tuning" section has the figures, and why the tuned gait's stride map is not
-# yet smooth enough for them.
+# `--check` fails unless the verdict is stable: the multipliers inside the unit circle, and
+# the map itself agreeing (its central-difference quotients below 1, perturbed starts
+# coming back). The README's "Tuning" section has the figures, and why the tuned gait
+# above is not shown stable: its multipliers are tiny, but a 1e-4 perturbation changes
+# its contact sequence and it falls.
 
 # %%
 if FULL:
-    assert cli(["stability", "--out", str(OUT / "stability"), "--force"]) == 0
+    assert cli(["stability", "--check", "--out", str(OUT / "stability"), "--force"]) == 0
+    print(json.loads((OUT / "stability" / "stability.json").read_text())["verdict"])
     display(Image(filename=str(OUT / "stability" / "multipliers.png")))
 else:
     print("skipped in the short version (set NEWTONJAX_NB_FULL=1)")
