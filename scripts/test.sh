@@ -1,11 +1,17 @@
 #!/usr/bin/env bash
 # Set up, then run the test suite, then execute every notebook (short versions; see
-# scripts/notebooks.sh). Arguments go to the test suite's pytest, and then only it runs;
-# NB_SKIP=1 skips the notebooks.
+# scripts/notebooks.sh). Arguments go to the test suite's pytest (in one process), and then
+# only it runs; NB_SKIP=1 skips the notebooks.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
-.venv/bin/python -m pytest -q "$@"
+if [ $# -eq 0 ]; then
+  # Two workers, one test file each at a time (a file's module fixtures are built once):
+  # 10 min on 2 cores against 24 min in one process. TEST_WORKERS=0 runs in one process.
+  .venv/bin/python -m pytest -q -n "${TEST_WORKERS:-2}" --dist loadfile
+else
+  .venv/bin/python -m pytest -q "$@"
+fi
 if [ $# -eq 0 ] && [ "${NB_SKIP:-0}" != 1 ]; then
   bash scripts/notebooks.sh
 fi
