@@ -252,13 +252,19 @@ def cmd_stability(args) -> int:
     off_tangent = float(np.linalg.norm(JB - B @ J) / max(np.linalg.norm(JB), 1e-300))
     rng = np.random.default_rng(0)
     y_star = np.asarray(stride(x_star, "the stride from the fixed point")[0])
+
+    # A step along a tangent direction keeps the constraints only to first order; the
+    # perturbed starts are moved back onto them (`BipedStrideMap.project`), as a real
+    # disturbance would leave them.
+    def on_manifold(y):
+        return smap.project(y, x_star, contacts=not args.free_contacts)
     fd_rows, fd_gains = [], []
     for k in range(args.fd_directions):
         c = rng.standard_normal(B.shape[1])
         c /= np.linalg.norm(c)
         v, h = B @ c, args.fd_step
-        fd = (np.asarray(stride(x_star + h * v, f"FD check, direction {k + 1}, +h")[0])
-              - np.asarray(stride(x_star - h * v, f"FD check, direction {k + 1}, -h")[0])) / (2 * h)
+        fd = (np.asarray(stride(on_manifold(x_star + h * v), f"FD check, direction {k + 1}, +h")[0])
+              - np.asarray(stride(on_manifold(x_star - h * v), f"FD check, direction {k + 1}, -h")[0])) / (2 * h)
         ad = JB @ c
         fd_rows.append(float(np.linalg.norm(fd - ad) / max(np.linalg.norm(ad), 1e-300)))
         fd_gains.append(float(np.linalg.norm(fd)))  # |v| = 1
@@ -269,7 +275,7 @@ def cmd_stability(args) -> int:
     returns, lost = [], []
     for k in range(args.return_directions):
         c = rng.standard_normal(B.shape[1])
-        x = x_star + args.perturb * (B @ c) / np.linalg.norm(c)
+        x = on_manifold(x_star + args.perturb * (B @ c) / np.linalg.norm(c))
         dist, lost_at = [args.perturb], None
         for j in range(args.return_strides):
             try:

@@ -409,3 +409,35 @@ def test_touchdown_sections_pick_the_strikes_of_one_foot():
     assert int(S.touchdown_sections(model, traj, "right", 2, min_air=0.0)[1]) == 3  # the blip, without the rule
     back = S.vector_bodies(x[0], n, traj.pos[5, foot, 0])
     np.testing.assert_allclose(np.asarray(back.pos), np.asarray(traj.pos[5]), rtol=0, atol=1e-15)
+
+
+def test_stride_map_projection_restores_the_constraints_of_the_reference():
+    """`BipedStrideMap.project`: a state stepped off the standing biped's section (joints,
+    unit quaternions, joint velocities, the feet's contact gaps and velocities) comes back
+    to the reference's constraint values, by a change about the size of the step's normal
+    part, and a tangent step is moved only at second order."""
+    import newtonjax as nj
+    from controllers.walking import WalkParams, walking_program
+
+    program = walking_program(nj.load_model("biped"))
+    smap = S.BipedStrideMap(program, WalkParams(), 1e-3)
+    st = program.init_state(jax.tree.map(lambda v: jnp.asarray(v, float), WalkParams()))
+    ref = np.asarray(smap.section(st))
+    touching = smap.touching_slots(ref)
+    assert len(touching) == 8  # standing: both feet flat
+    g = smap._constraints(touching)
+    g_ref = np.asarray(g(jnp.asarray(ref)))
+    rng = np.random.default_rng(3)
+    off = ref + 1e-4 * rng.standard_normal(ref.size)
+    y = smap.project(off, ref)
+    assert np.max(np.abs(np.asarray(g(jnp.asarray(off))) - g_ref)) > 1e-6
+    assert np.max(np.abs(np.asarray(g(jnp.asarray(y))) - g_ref)) < 1e-13
+    B = smap.tangent_basis(ref)
+    normal = (off - ref) - B @ (B.T @ (off - ref))
+    # Gauss-Newton's least changes, one after another: near the nearest point, not on it.
+    assert np.linalg.norm(normal) <= 1.1 * np.linalg.norm(y - off) <= 1.1 ** 2 * np.linalg.norm(normal)
+    c = rng.standard_normal(B.shape[1])
+    for h in (1e-4, 1e-3):
+        step = ref + h * B @ (c / np.linalg.norm(c))
+        moved = np.linalg.norm(smap.project(step, ref) - step)
+        assert 0 < moved < 10 * h * h, (h, moved)

@@ -568,6 +568,9 @@ class _LinearStrideMap:
     def touching_slots(self, x):
         return np.array([1, 2])
 
+    def project(self, x, ref, contacts=True):
+        return x
+
 
 @pytest.mark.parametrize("gain, lose_at, stable", [(0.5, np.inf, True), (1.5, np.inf, False), (0.5, 5e-5, False)])
 def test_stability_command_end_to_end_on_a_stand_in_map(tmp_path, capsys, monkeypatch, gain, lose_at, stable):

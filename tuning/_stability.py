@@ -308,8 +308,17 @@ class BipedStrideMap:
         direction that lifts a standing foot or sinks it into the floor changes which
         contacts are on, which the template's contact state does not follow. Those points
         are `touching_slots(x, touch)`."""
-        model, n = self.model, self.model.n_bodies
         touching = self.touching_slots(x, touch) if contacts else np.zeros(0, int)
+        G = np.asarray(jax.jacfwd(self._constraints(touching))(jnp.asarray(x)))
+        _, s, vt = np.linalg.svd(G)
+        rank = int(np.sum(s > 1e-8 * s[0]))
+        return vt[rank:].T
+
+    def _constraints(self, touching):
+        """The constraint values of a section vector that `tangent_basis` keeps: the joints'
+        errors, |q|^2 - 1, the joint velocity rows, and the gaps and velocities of the
+        `touching` contact slots."""
+        model, n = self.model, self.model.n_bodies
 
         def g(y):
             b = vector_bodies(y, n, 0.0)
@@ -321,11 +330,26 @@ class BipedStrideMap:
                 geom = contact_geometry(model, kin)
                 rows += [geom.dist[touching], geom.vel[touching].ravel()]
             return jnp.concatenate(rows)
+        return g
 
-        G = np.asarray(jax.jacfwd(g)(jnp.asarray(x)))
-        _, s, vt = np.linalg.svd(G)
-        rank = int(np.sum(s > 1e-8 * s[0]))
-        return vt[rank:].T
+    def project(self, x, ref, contacts: bool = True, touch: float = 1e-4, iters: int = 4) -> np.ndarray:
+        """`x` moved, by the least change (Gauss-Newton), to where the constraints of
+        `tangent_basis` have the values they have at `ref`. A step along a tangent
+        direction keeps them only to first order, and the rest matters: off that
+        manifold the double-support rows (both feet flat, the joints, hard control rows)
+        disagree, and the KKT residual they leave grows with the square of the step (5.9e4
+        h^2 on the tuned gait), past the threshold at which a held contact is let go
+        (`_events.HOLD_RESIDUAL`) from h of about 1e-5. A real disturbance (a push) keeps
+        them; so do the FD and return-map checks of `newtonjax stability`, through this."""
+        touching = self.touching_slots(ref, touch) if contacts else np.zeros(0, int)
+        g = jax.jit(self._constraints(touching))
+        jac = jax.jit(jax.jacfwd(g))
+        target = np.asarray(g(jnp.asarray(ref)))
+        y = np.asarray(x, float)
+        for _ in range(iters):
+            r = np.asarray(g(jnp.asarray(y))) - target
+            y = y - np.linalg.lstsq(np.asarray(jac(jnp.asarray(y))), r, rcond=1e-10)[0]
+        return y
 
 
 __all__ = [
