@@ -161,7 +161,7 @@ def stability_report(data: dict, show: int = 12) -> str:
     def one_return(dist, lost):
         text = " -> ".join(f"{d:.2e}" for d in dist)
         return text + (f" -> no touch-down at stride {lost}" if lost else "")
-    returns = "; ".join(one_return(d, l) for d, l in zip(ret["distances"], ret.get("lost", [None] * len(ret["distances"]))))
+    returns = "; ".join(one_return(d, l) for d, l in zip(ret["distances"], ret["lost"]))
     lines = [f"newtonjax stability: {data['params'] or 'default parameters'} ({data['side']} foot touch-downs)",
              _table([("stride time", f"{data['stride_time']:.3f} s"),
                      ("periodicity residual |P(x) - x|", " -> ".join(f"{r:.3e}" for r in data["settle_residuals"])),
@@ -174,10 +174,10 @@ def stability_report(data: dict, show: int = 12) -> str:
                      ("off the tangent space", f"{data['off_tangent']:.2e} of |dP/dx B|"),
                      (f"FD check (rel. error of J v, h {data['fd_step']:g})",
                       ", ".join(f"{e:.2e}" for e in data["fd_relative_errors"]) or "not run"),
-                     ("FD quotients |dP v| (|v| = 1)", ", ".join(f"{g:.2e}" for g in data.get("fd_gains", [])) or "not run"),
+                     ("FD quotients |dP v| (|v| = 1)", ", ".join(f"{g:.2e}" for g in data["fd_gains"]) or "not run"),
                      (f"return map (start {ret['perturbation']:g} off)", returns or "not run"),
                      ("wall time", f"{data['wall_time']:.1f} s"),
-                     ("verdict", data.get("verdict", "stable" if data["stable"] else "not stable"))]),
+                     ("verdict", data["verdict"])]),
              "  multipliers (|mu|, largest first):"]
     lines += [f"    {m.real:+.5f} {m.imag:+.5f}i   |mu| = {abs(m):.5f}" for m in mu[:show]]
     return "\n".join(lines)
