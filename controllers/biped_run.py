@@ -280,19 +280,29 @@ _COMPILED: dict = {}
 MAX_COMPILED = 4
 
 
+def traced_params(params):
+    """`params` with every leaf a float64 array, to pass into a compiled rollout as an argument.
+
+    A rollout compiled with its parameters as constants folds them into the arithmetic, and
+    rounds differently from one compiled with them as inputs, as `tuning` compiles its
+    losses. The walk is sensitive to rounding at its heel strikes (README, "The gait is
+    sensitive"): with the default parameters, tracing three of them and folding the rest
+    turned the landing at 1.7 s into a different contact choice and a fall by 4 s. Every
+    rollout here therefore takes all parameters as inputs, so that the same values give the
+    same motion in `walk`, `check-gait`, `stability` and a tuning loss, and one compile
+    serves every parameter set."""
+    return jax.tree.map(lambda x: jnp.asarray(x, float), params)
+
+
 def _compiled_chunk(program, state, n, dt, params, pushes):
-    """The compiled rollout of `n` steps (cached per program, size, dt, params, pushes)."""
-    try:
-        hash(params)
-        pkey = params
-    except TypeError:  # array-valued parameters: one compile per object
-        pkey = ("id", id(params))
-    key = (id(program), n, float(dt), pkey, pushes)
+    """The compiled rollout of `n` steps, `fn(state, params)` (cached per program, size, dt,
+    the parameters' structure, pushes); pass `traced_params(params)`."""
+    key = (id(program), n, float(dt), jax.tree.structure(params), pushes)
     if key not in _COMPILED:
         while len(_COMPILED) >= MAX_COMPILED:  # a tuning loop must not pile them up
             _COMPILED.pop(next(iter(_COMPILED)))
-        fn = jax.jit(lambda s: program.rollout(s, n, dt, params, pushes))
-        _COMPILED[key] = (program, params, fn.lower(state).compile())  # keeps what the ids name alive
+        fn = jax.jit(lambda s, p: program.rollout(s, n, dt, p, pushes))
+        _COMPILED[key] = (program, fn.lower(state, params).compile())  # keeps what the id names alive
     return _COMPILED[key][-1]
 
 
@@ -430,6 +440,7 @@ def rollout_chunks(program, params, n_steps: int, dt: float, *, pushes: tuple = 
     """
     c = _chunk_size(n_steps, chunk)
     t_start = time.perf_counter()
+    params = traced_params(params)
     st = _strong(program.init_state(params))
     if on_compile is not None:
         on_compile()
@@ -440,7 +451,7 @@ def rollout_chunks(program, params, n_steps: int, dt: float, *, pushes: tuple = 
     energy_limit, conflict = np.inf, None
     while done < n_steps:
         t0 = time.perf_counter()
-        new, rec, mach = fn(st)
+        new, rec, mach = fn(st, params)
         jax.block_until_ready(rec.t)
         run_time += time.perf_counter() - t0
         keep = min(c, n_steps - done)

@@ -216,7 +216,12 @@ def cmd_stability(args) -> int:
         raise ValueError(f"no touch-down of the {args.side} foot within {args.max_stride:g} s per stride: "
                          "the gait does not step (or falls); see `newtonjax walk --params ...`")
     x0 = smap.section(tmpl)
-    P = jax.jit(lambda x: smap(x))
+    # The parameters go in as arguments (never folded into the compiled map as constants),
+    # so that the strides are the walk's own (`controllers.biped_run.traced_params`).
+    Pj = jax.jit(lambda x, p: smap(x, p))
+
+    def P(x):
+        return Pj(x, params)
 
     class NoTouchdown(ValueError):
         pass
@@ -239,14 +244,14 @@ def cmd_stability(args) -> int:
     result = "not run (--fixed-point finds it)"
     x_star = x0
     if args.fixed_point:
-        x_star, res, r = find_fixed_point(lambda x, a: P(x), x0, max_steps=args.newton_steps)
+        x_star, res, r = find_fixed_point(lambda x, a: smap(x, a), x0, params, max_steps=args.newton_steps)
         import optimistix as optx
 
         result = "converged" if res == optx.RESULTS.successful else f"not converged: {optx.RESULTS[res]}"
         residual = float(r)
     B = smap.tangent_basis(x_star, contacts=not args.free_contacts)
     kept = [] if args.free_contacts else [int(i) for i in smap.touching_slots(x_star)]
-    JB = np.asarray(jax.jit(lambda x: tangent_jacobian(lambda y, a: P(y), x, B))(x_star))  # dP/dx @ B
+    JB = np.asarray(jax.jit(lambda x, p: tangent_jacobian(smap, x, B, p))(x_star, params))  # dP/dx @ B
     J = B.T @ JB
     mu = multipliers(J)
     off_tangent = float(np.linalg.norm(JB - B @ J) / max(np.linalg.norm(JB), 1e-300))

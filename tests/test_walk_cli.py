@@ -341,6 +341,29 @@ def test_walk_writes_the_animation(tmp_path):
         run_walk(seconds=0.3, out=tmp_path / "w", progress=False, animate=False)
 
 
+def test_walk_command_moves_exactly_as_a_tuning_loss_sees_it(tmp_path):
+    # `newtonjax walk --params` must show the motion the tuner scored. A rollout compiled
+    # with the parameters folded in as constants rounds differently from the tuning loss's
+    # (parameters as inputs), and the walk amplifies rounding at its strikes: the two
+    # differed from the first step (by 5.8e-2 m and 5.9 kN m within 3 s) before every
+    # rollout took its parameters as inputs.
+    import equinox as eqx
+
+    import tuning
+    from controllers.biped_run import setup
+
+    _, program = setup()
+    base = WalkParams()
+    space = tuning.ParamSpace(base, [tuning.Bounded("time_in_air", 0.2, 1.0), tuning.Bounded("step_length", 0.1, 0.5)])
+    z = space.unconstrained(base) + 0.01
+    params = space.params(z)
+    scored = eqx.filter_jit(lambda sp, z: tuning.Scenario(program, 300, 1e-3).run(sp.params(z)).traj)(space, z)
+    shown, _, _ = run_walk(seconds=0.3, out=tmp_path / "w", progress=False, animate=False,
+                           params={n: float(getattr(params, n)) for n in space.names})
+    for name in ("pos", "quat", "vel", "omega", "joint_wrench", "contact_force", "contact_mode"):
+        np.testing.assert_array_equal(np.asarray(getattr(shown, name)), np.asarray(getattr(scored, name)), err_msg=name)
+
+
 @pytest.mark.slow
 def test_push_is_recorded(tmp_path):
     _, _, metrics = run_walk(seconds=0.3, out=tmp_path / "p", progress=False, animate=False,
@@ -558,7 +581,7 @@ class _LinearStrideMap:
     def section(self, tmpl):
         return jnp.zeros(4)
 
-    def __call__(self, x):
+    def __call__(self, x, params=None):
         found = jnp.max(jnp.abs(x)) < self.lose_at
         return self.gain * x, {"found": found, "stride_time": jnp.asarray(1.25)}
 
