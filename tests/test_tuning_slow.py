@@ -33,9 +33,12 @@ N_STEPS = 1000  # 1 s: launch 0.15 s, swings of 0.2 s: several heel strikes
 NAMES = ("time_in_air", "balance_kp", "step_length")
 
 
-@pytest.mark.xfail(run=False, reason="not yet passing: notebook 04 measured AD against central differences through "
-                   "the walking rollout and they disagree (the metric jumps where step-quantised contact-mode and "
-                   "transition decisions move); issue 6 is open on this")
+@pytest.mark.xfail(run=False, reason="not yet passing: AD and central differences through the walking rollout "
+                   "disagree. With launch_time 2.5 over 5 s (2026-12-20), d(pelvis x)/d(time_in_air) is -0.083 by AD "
+                   "and 0.17, 920, 0.019, -0.15 by FD at h = 1e-3..1e-6, and the +-h rollouts log different numbers "
+                   "of touch-downs even at h = 1e-6: the metric jumps where contact-mode and step-quantised "
+                   "transition decisions move. This scenario (launch 0.15 s, swings of 0.2 s) also falls "
+                   "(loss 1.7e7, 3 touch-downs, not >= 8); issue 6 is open on this")
 def test_gait_loss_gradient_through_heel_strikes_matches_central_differences():
     model = nj.load_model("biped")
     prog = walking_program(model)
