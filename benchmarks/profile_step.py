@@ -1,25 +1,27 @@
 """Where the walking step's time goes (issue 9): the controller, the assembly, the KKT
-solves, the contact passes, the event steps and the recording.
+solves of the contact passes, the touch-down steps and the recording.
 
 A profiler's per-operation overhead misleads at this size (a 130 x 130 LU looks dominated
-by its pivot loop under one), so each stage is timed here as compiled code: the walk is
-rolled out once with every step's state kept, then each stage runs over those states in
-one jitted `jax.lax.map` (the states in turn, inside one compiled loop), and its time per
-state is the run's time over the count, less the same loop doing nothing. The stages are
-the library's own functions, called as `Program.step` calls them:
+by its pivot loop under one), so everything is timed here as compiled code: the walk is
+rolled out once with every step's state kept, then a stage runs over those states in one
+jitted `jax.lax.map` (the states in turn, inside one compiled loop, every output used),
+and its time per state is the run's time over the count, less the same loop doing
+nothing. The stages are the library's own functions, called as `Program.step` calls them:
+`Program.evaluate` (the machines at the step's start), `pass_inputs` (kinematics, rows,
+cost, the elimination of the accelerations, the contact rows mapped: what every pass of a
+step shares), and `newtonjax.step` with the contact step, on the states the machines left.
 
-- `step`: `Program.step` (machines, then the simulator step), over every state;
-- `controller`: `Program.evaluate`, the machines at the start of the step;
-- `core`: `newtonjax.step` with the contact step, on the states the machines left,
-  separately for steps without and with a touch-down (the event branch: isolation, the
-  impact's solve, the machines at the event time, the rest of the step's solve);
-- `assembly`: `pass_inputs` (kinematics, rows, cost, the elimination of the
-  accelerations, the contact rows mapped), what every pass of one solve shares;
-- `solve`: one pass's KKT solve (`_solve_pass`) under the modes the step settled on;
-- `rollout`: `Program.rollout`'s time per step, which adds the recording.
-
-The solves per step are counted by running the core step once more with a callback in
-`_solve_pass` (each solve the compiled code really runs, in whichever branch).
+Stages timed apart do not add up (the compiler shares work between them inside a step),
+so the solves' cost is measured inside the step: the steps without a touch-down are
+grouped by how many KKT solves their passes ran (counted by running the step once more
+with a callback in `_solve_pass`: each solve the compiled code really runs), each group's
+step is timed, and a line through the groups gives the cost of one more solve and the
+step's fixed part. (The groups' weighted mean came out 15% above the core step timed over
+the walk's states in their own order, and the increments grow with the count: the fifth
+solve runs inside the `while_loop` of the later passes. The fit is a guide, not a split
+that adds up; the summary's remainders say by how much it does not.) Touch-down steps (isolation, the impact's solves, the machines at the
+event, the rest of the step's solves) are timed on their own. The rollout as `newtonjax
+walk` runs it (1000-step chunks, every step recorded) gives the total.
 
     .venv/bin/python benchmarks/profile_step.py [--seconds 20] [--repeats 3] [--json FILE]
 """
@@ -65,26 +67,25 @@ def take(tree, idx):
     return jax.tree.map(lambda a: a[idx], tree)
 
 
+def _cpu_model() -> str:
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def _total(tree):
     """One number that depends on every output of a stage, so that none of it is left out
     of the compiled code as unused (and the map's output stays small)."""
     return sum(jnp.sum(jnp.asarray(a, float)) for a in jax.tree.leaves(tree))
 
 
-def timed(fn, xs, repeats):
-    """Seconds per element of `lax.map(fn, xs)` (median of `repeats` runs after a first,
-    compiling one), and the compile-and-first-run time. Every output of `fn` is used."""
-    run = jax.jit(lambda xs: jax.lax.map(lambda x: _total(fn(x)), xs))
-    t0 = time.perf_counter()
-    jax.block_until_ready(run(xs))
-    first = time.perf_counter() - t0
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(run(xs))
-        times.append(time.perf_counter() - t0)
-    n = jax.tree.leaves(xs)[0].shape[0]
-    return float(np.median(times)) / n, first
+def _mapped(fn):
+    """`fn` over a stack of inputs in one compiled loop, every output used."""
+    return jax.jit(lambda xs: jax.lax.map(lambda x: _total(fn(x)), xs))
 
 
 def count_solves(program, params, states):
@@ -116,9 +117,15 @@ def count_solves(program, params, states):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=20.0, help="walk length whose steps are timed (default 20)")
-    ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--count-sample", type=int, default=400,
-                    help="states (evenly spaced, plus every touch-down step) whose solves are counted")
+    ap.add_argument("--repeats", type=int, default=5, help="rounds (every stage once a round)")
+    ap.add_argument("--count-sample", type=int, default=2000,
+                    help="steps without a touch-down (evenly spaced) whose solves are counted")
+    ap.add_argument("--per-bucket", type=int, default=2000,
+                    help="states timed per group (drawn with repetition; each call has a fixed cost, so "
+                    "small groups read slow)")
+    ap.add_argument("--stride", type=int, default=4, help="time every stride-th state of the walk")
+    ap.add_argument("--min-group", type=int, default=20, help="smallest group of steps timed")
+    ap.add_argument("--kkt-size", type=int, default=130, help="size of the LU solve timed for scale")
     ap.add_argument("--json", help="write the figures here")
     ap.add_argument("--force", action="store_true")
     args = ap.parse_args(argv)
@@ -146,78 +153,115 @@ def main(argv=None) -> int:
     def assembly(st):
         return events.pass_inputs(model, eqs, events._retry(model, st), params, DT)[1]
 
-    def solve(st):
-        st = events._retry(model, st)
-        _, fixed = events.pass_inputs(model, eqs, st, params, DT)
-        return fixed, events._solve_pass(model, fixed, st.contact_mode, st.contact_dir)
-
     def nothing(st):
         return st.t + 1.0
 
-    r = args.repeats
-    rows = {}
-    rows["loop"], _ = timed(nothing, states, r)
-    rows["step"], c_step = timed(lambda st: program.step(st, DT, params), states, r)
-    rows["controller"], _ = timed(after_machines, states, r)
-    rows["core, no touch-down"], c_core = timed(core, take(evaluated, ne_idx), r)
-    rows["core, touch-down"], _ = (timed(core, take(evaluated, ev_idx), r) if len(ev_idx) else (float("nan"), 0.0))
-    rows["assembly"], _ = timed(assembly, take(evaluated, ne_idx), r)
-    rows["assembly + 1 solve"], _ = timed(solve, take(evaluated, ne_idx), r)
-    loop = rows["loop"]
-    us = {k: (v - loop) * 1e6 if k != "loop" else v * 1e6 for k, v in rows.items()}
-    us["solve"] = us["assembly + 1 solve"] - us["assembly"]
+    r, m = args.repeats, args.per_bucket
+    rng = np.random.default_rng(0)
+    every = take(states, np.arange(0, n, args.stride))  # an even sample of the walk's steps
+    every_ev = take(evaluated, np.arange(0, n, args.stride))
+    ne_sample = take(evaluated, ne_idx[:: args.stride])
 
-    # The rollout as `newtonjax walk` runs it (chunks of 1000 steps, recording every step).
-    chunk = min(1000, n)
-    fn = jax.jit(lambda s, p: program.rollout(s, chunk, DT, p))
-    st0 = program.init_state(params)
-    jax.block_until_ready(fn(st0, params)[0].t)
-    t_roll = []
-    for _ in range(r):
-        st = st0
-        t0 = time.perf_counter()
-        for _ in range(max(1, n // chunk)):
-            st = fn(st, params)[0]
-        jax.block_until_ready(st.t)
-        t_roll.append((time.perf_counter() - t0) / (max(1, n // chunk) * chunk))
-    us["rollout"] = float(np.median(t_roll)) * 1e6
-
-    # Solves per step, on a sample of the no-touch-down steps and on every touch-down step.
+    # The steps without a touch-down grouped by how many KKT solves their passes ran,
+    # counted by running the step once more with a callback in `_solve_pass`.
     sample = ne_idx[np.linspace(0, len(ne_idx) - 1, min(args.count_sample, len(ne_idx))).astype(int)]
+    t0 = time.perf_counter()
     solves_ne = count_solves(program, params, take(evaluated, sample))
-    solves_ev = count_solves(program, params, take(evaluated, ev_idx)) if len(ev_idx) else np.zeros(0)
-    f_ev = len(ev_idx) / n
-    mean_solves = (1 - f_ev) * solves_ne.mean() + f_ev * (solves_ev.mean() if len(ev_idx) else 0.0)
+    solves_ev = count_solves(program, params, take(evaluated, ev_idx)) if len(ev_idx) else np.zeros(0, int)
+    print(f"solves counted in {time.perf_counter() - t0:.1f} s")
+    groups = {int(c): sample[solves_ne == c] for c in sorted(set(solves_ne.tolist()))
+              if np.sum(solves_ne == c) >= args.min_group}
 
-    core_mean = (1 - f_ev) * us["core, no touch-down"] + f_ev * (us["core, touch-down"] if len(ev_idx) else 0.0)
-    share = {
-        "controller (machines at the step's start)": us["controller"],
-        "assembly (once per solve set; 3 sets on a touch-down step)": us["assembly"] * (1 + 2 * f_ev),
-        "KKT solves (each pass's)": us["solve"] * mean_solves,
-        "rest of the core step (mode updates, gaps, isolation, machines at the event)":
-            core_mean - us["assembly"] * (1 + 2 * f_ev) - us["solve"] * mean_solves,
-        "recording and the scan": us["rollout"] - us["step"],
+    def draw(idx):
+        return take(evaluated, rng.choice(idx, m, replace=len(idx) < m))
+
+    # What is timed: (callable, its input, elements per call). One compile per shape.
+    core_map = _mapped(core)
+    n_kkt = int(args.kkt_size)
+    K = jnp.asarray(rng.normal(size=(m, n_kkt, n_kkt)) + n_kkt * np.eye(n_kkt))
+    chunk = min(1000, n)
+    roll = jax.jit(lambda s, p: program.rollout(s, chunk, DT, p))
+    st0 = program.init_state(params)
+
+    def walk(_):
+        st = st0
+        for _ in range(max(1, n // chunk)):
+            st = roll(st, params)[0]
+        return st.t
+
+    jobs = {
+        "rollout (as `newtonjax walk`)": (walk, None, max(1, n // chunk) * chunk),
+        "loop": (_mapped(nothing), every, None),
+        "Program.step": (_mapped(lambda st: program.step(st, DT, params)), every, None),
+        "controller": (_mapped(after_machines), every, None),
+        "core step": (core_map, every_ev, None),
+        "assembly": (_mapped(assembly), ne_sample, None),
+        f"one {n_kkt} x {n_kkt} LU solve alone": (_mapped(lambda a: jnp.linalg.solve(a[0], a[1])),
+                                                  (K, jnp.ones((m, n_kkt))), None),
     }
-    print(f"\nper step, µs (lax.map over the walk's states, loop overhead {us['loop']:.1f} µs taken off):")
-    for k in ("rollout", "step", "controller", "core, no touch-down", "core, touch-down", "assembly", "solve"):
-        print(f"  {k:32s} {us[k]:9.1f}")
-    print(f"  solves per step: {solves_ne.mean():.2f} without a touch-down (sample of {len(sample)}, "
-          f"max {solves_ne.max()}), {solves_ev.mean() if len(ev_idx) else float('nan'):.2f} with one "
-          f"({len(ev_idx)} steps, max {solves_ev.max() if len(ev_idx) else 0}); {mean_solves:.2f} on average")
+    for c, idx in groups.items():
+        jobs[f"core step, {c} solves"] = (core_map, draw(idx), None)
+    if len(ev_idx):
+        jobs["core step, touch-down"] = (core_map, draw(ev_idx), None)
+    t0 = time.perf_counter()
+    for fn, xs, _ in jobs.values():
+        jax.block_until_ready(fn(xs))  # compile
+    print(f"compiled in {time.perf_counter() - t0:.1f} s; timing {r} rounds")
+    # Rounds: every job once per round, in turn, so that the machine's drifting speed
+    # (this VM's runs scatter by up to 2x) falls on all of them alike.
+    per_round = {k: [] for k in jobs}
+    for _ in range(r):
+        for k, (fn, xs, count) in jobs.items():
+            count = count or jax.tree.leaves(xs)[0].shape[0]
+            t1 = time.perf_counter()
+            jax.block_until_ready(fn(xs))
+            per_round[k].append((time.perf_counter() - t1) / count * 1e6)
+    loop = np.array(per_round["loop"])
+    rounds = {k: (np.array(v) - (loop if k not in ("loop", "rollout (as `newtonjax walk`)") else 0.0))
+              for k, v in per_round.items()}
+    us = {k: float(np.median(v)) for k, v in rounds.items()}
+    spread = {k: [float(np.min(v)), float(np.max(v))] for k, v in rounds.items()}
+    cs = np.array(list(groups), float)
+    ts = np.array([us[f"core step, {c} solves"] for c in groups])
+    per_solve, fixed = np.polyfit(cs, ts, 1) if len(cs) > 1 else (float("nan"), float(ts[0]))
+    core_ev = us.get("core step, touch-down", float("nan"))
+    print(f"\nper step, µs, median [min, max] of {r} rounds (compiled maps over the walk's states, "
+          f"loop overhead {us['loop']:.1f} µs taken off):")
+    for k in jobs:
+        extra = f"  ({len(groups[int(k.split()[2])])} of {len(sample)} counted steps)" if k.endswith("solves") else ""
+        print(f"  {k:36s} {us[k]:8.1f}  [{spread[k][0]:.1f}, {spread[k][1]:.1f}]{extra}")
+    print(f"  fit through the groups: {fixed:.0f} + {per_solve:.0f} x solves; touch-down steps "
+          f"{solves_ev.mean() if len(ev_idx) else float('nan'):.1f} solves")
+    us["rollout"] = us["rollout (as `newtonjax walk`)"]
+    us["step"] = us["Program.step"]
+    f_ev = len(ev_idx) / n
+    n_ne = float(solves_ne.mean())
+    core_ne = fixed + per_solve * n_ne
+    extra_ev = f_ev * (core_ev - core_ne) if len(ev_idx) else 0.0
+    solves = (1 - f_ev) * per_solve * n_ne
+    share = {
+        "controller (the machines at the step's start)": us["controller"],
+        "assembly (kinematics, rows, cost, elimination; once per step)": us["assembly"],
+        f"KKT solves of the contact passes ({n_ne:.2f} a step, {per_solve:.0f} µs each)": solves,
+        "remainder of the core step (mode updates, end gaps, event test; < 0: the parts overlap)":
+            us["core step"] - us["assembly"] - solves - extra_ev,
+        f"touch-down steps, beyond an ordinary step ({len(ev_idx)} of {n} steps)": extra_ev,
+        "remainder: Program.step's blow-up guard, the recording, the scan":
+            us["rollout"] - us["controller"] - us["core step"],
+    }
     print("\nwhere an average step's time goes:")
     total = us["rollout"]
     for k, v in share.items():
-        print(f"  {k:78s} {v:8.1f} µs  {100 * v / total:5.1f}%")
-    print(f"  {'sum (the rollout per step)':78s} {sum(share.values()):8.1f} µs  (measured {total:.1f})")
-    print(f"compile + first run: step {c_step:.1f} s, core {c_core:.1f} s")
+        print(f"  {k:80s} {v:8.1f} µs  {100 * v / total:5.1f}%")
     if args.json:
         save_json(args.json, {
             "seconds": args.seconds, "n_steps": n, "touchdown_steps": int(len(ev_idx)),
-            "us_per_step": us, "solves_per_step": {"no_touchdown": float(solves_ne.mean()),
-                                                   "touchdown": float(solves_ev.mean()) if len(ev_idx) else None,
-                                                   "mean": float(mean_solves)},
-            "share_us": share, "machine": {"cpu": platform.processor() or platform.machine(),
-                                          "cores": os.cpu_count()},
+            "us_per_step": us, "us_min_max": spread, "solves_per_step": {"no_touchdown": n_ne,
+                                                   "touchdown": float(solves_ev.mean()) if len(ev_idx) else None},
+            "core_by_solves_us": {str(c): us[f"core step, {c} solves"] for c in groups},
+            "counted_steps_by_solves": {str(c): int(len(idx)) for c, idx in groups.items()}, "core_fit_us": {"fixed": float(fixed), "per_solve": float(per_solve)},
+            "core_touchdown_us": core_ev,
+            "share_us": share, "machine": {"cpu": _cpu_model(), "cores": os.cpu_count()},
             "versions": {"jax": jax.__version__}, "date": time.strftime("%Y-%m-%d"),
         }, force=args.force)
         print(f"wrote {args.json}")
