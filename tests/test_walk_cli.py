@@ -344,9 +344,10 @@ def test_walk_writes_the_animation(tmp_path):
 def test_walk_command_moves_exactly_as_a_tuning_loss_sees_it(tmp_path):
     # `newtonjax walk --params` must show the motion the tuner scored. A rollout compiled
     # with the parameters folded in as constants rounds differently from the tuning loss's
-    # (parameters as inputs), and the walk amplifies rounding at its strikes: the two
-    # differed from the first step (by 5.8e-2 m and 5.9 kN m within 3 s) before every
-    # rollout took its parameters as inputs.
+    # (parameters as inputs), and the walk amplifies rounding at its strikes: with these
+    # parameters the two differed from the fourth record on, by up to 4.4e-2 m in a position
+    # and 8.3e2 in a joint wrench component within 3 s (2026-12-20), before every rollout
+    # took its parameters as inputs.
     import equinox as eqx
 
     import tuning
