@@ -286,8 +286,9 @@ def traced_params(params):
     A rollout compiled with its parameters as constants folds them into the arithmetic, and
     rounds differently from one compiled with them as inputs, as `tuning` compiles its
     losses. The walk is sensitive to rounding at its heel strikes (README, "The gait is
-    sensitive"): with the default parameters, tracing three of them and folding the rest
-    turned the landing at 1.7 s into a different contact choice and a fall by 4 s. Every
+    sensitive"): with the default parameters the two part from step 5 and by 1.5e-2 m
+    within 5 s, and `step_length` 0.251 m walked 20 s compiled in as constants but blows up
+    at 4.03 s as an input. Every
     rollout here therefore takes all parameters as inputs, so that the same values give the
     same motion in `walk`, `check-gait`, `stability` and a tuning loss, and one compile
     serves every parameter set."""
