@@ -16,21 +16,21 @@ so the solves' cost is measured inside the step: the steps without a touch-down 
 grouped by how many KKT solves their passes ran (counted by running the step once more
 with a callback in `_solve_pass`: each solve the compiled code really runs), each group's
 step is timed, and a line through the groups gives the cost of one more solve and the
-step's fixed part. (The groups' weighted mean came out 15% above the core step timed over
-the walk's states in their own order, and the increments grow with the count: the fifth
-solve runs inside the `while_loop` of the later passes. The fit is a guide, not a split
-that adds up; the summary's remainders say by how much it does not.) Touch-down steps (isolation, the impact's solves, the machines at the
-event, the rest of the step's solves) are timed on their own. The rollout as `newtonjax
+step's fixed part. (The groups' weighted mean came out 15-19% above the core step timed
+over the walk's states in their own order, and the increments are uneven: the later
+solves run inside the `while_loop` of the later passes. The fit is a guide, not a split
+that adds up; the summary's remainders say by how much it does not.) Touch-down steps
+(isolation, the impact's solves, the machines at the event, the rest of the step's solves)
+are timed on their own. The rollout as `newtonjax
 walk` runs it (1000-step chunks, every step recorded) gives the total.
 
-    .venv/bin/python benchmarks/profile_step.py [--seconds 20] [--repeats 3] [--json FILE]
+    .venv/bin/python benchmarks/profile_step.py [--seconds 20] [--repeats 5] [--json FILE]
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import platform
 import sys
 import time
 
@@ -38,6 +38,8 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 _here = os.path.dirname(os.path.abspath(__file__))
 sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _here]  # benchmarks/controllers.py
 sys.path.insert(0, os.path.dirname(_here))
+
+import importlib.util  # noqa: E402
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -48,6 +50,12 @@ from controllers.biped_run import setup, traced_params  # noqa: E402
 from controllers.walking import WalkParams  # noqa: E402
 from newtonjax._output import save_json  # noqa: E402
 from newtonjax._step import step as core_step  # noqa: E402
+
+# benchmarks/ is off the path (its controllers.py): reach _common by its path, as run.py does.
+_spec = importlib.util.spec_from_file_location("_bench_common", os.path.join(_here, "_common.py"))
+common = importlib.util.module_from_spec(_spec)
+sys.modules["_bench_common"] = common
+_spec.loader.exec_module(common)
 
 DT = 1e-3
 
@@ -65,16 +73,6 @@ def collect(program, params, n):
 
 def take(tree, idx):
     return jax.tree.map(lambda a: a[idx], tree)
-
-
-def _cpu_model() -> str:
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def _total(tree):
@@ -175,65 +173,57 @@ def main(argv=None) -> int:
     def draw(idx):
         return take(evaluated, rng.choice(idx, m, replace=len(idx) < m))
 
-    # What is timed: (callable, its input, elements per call). One compile per shape.
-    core_map = _mapped(core)
+    def case(fn, xs):  # `fn` (a `_mapped` stage) over the stack `xs`, timed per element
+        return common.Case(common.timed_call(lambda: fn(xs)), jax.tree.leaves(xs)[0].shape[0])
+
+    core_map = _mapped(core)  # one compile per input shape
     n_kkt = int(args.kkt_size)
     K = jnp.asarray(rng.normal(size=(m, n_kkt, n_kkt)) + n_kkt * np.eye(n_kkt))
     chunk = min(1000, n)
+    n_chunks = max(1, n // chunk)
     roll = jax.jit(lambda s, p: program.rollout(s, chunk, DT, p))
     st0 = program.init_state(params)
 
-    def walk(_):
+    def walk():
         st = st0
-        for _ in range(max(1, n // chunk)):
+        for _ in range(n_chunks):
             st = roll(st, params)[0]
         return st.t
 
-    jobs = {
-        "rollout (as `newtonjax walk`)": (walk, None, max(1, n // chunk) * chunk),
-        "loop": (_mapped(nothing), every, None),
-        "Program.step": (_mapped(lambda st: program.step(st, DT, params)), every, None),
-        "controller": (_mapped(after_machines), every, None),
-        "core step": (core_map, every_ev, None),
-        "assembly": (_mapped(assembly), ne_sample, None),
-        f"one {n_kkt} x {n_kkt} LU solve alone": (_mapped(lambda a: jnp.linalg.solve(a[0], a[1])),
-                                                  (K, jnp.ones((m, n_kkt))), None),
+    cases = {
+        "rollout (as `newtonjax walk`)": common.Case(common.timed_call(walk), n_chunks * chunk),
+        "loop": case(_mapped(nothing), every),
+        "Program.step": case(_mapped(lambda st: program.step(st, DT, params)), every),
+        "controller": case(_mapped(after_machines), every),
+        "core step": case(core_map, every_ev),
+        "assembly": case(_mapped(assembly), ne_sample),
+        f"one {n_kkt} x {n_kkt} LU solve alone": case(_mapped(lambda a: jnp.linalg.solve(a[0], a[1])),
+                                                     (K, jnp.ones((m, n_kkt)))),
     }
     for c, idx in groups.items():
-        jobs[f"core step, {c} solves"] = (core_map, draw(idx), None)
+        cases[f"core step, {c} solves"] = case(core_map, draw(idx))
     if len(ev_idx):
-        jobs["core step, touch-down"] = (core_map, draw(ev_idx), None)
-    t0 = time.perf_counter()
-    for fn, xs, _ in jobs.values():
-        jax.block_until_ready(fn(xs))  # compile
-    print(f"compiled in {time.perf_counter() - t0:.1f} s; timing {r} rounds")
-    # Rounds: every job once per round, in turn, so that the machine's drifting speed
-    # (this VM's runs scatter by up to 2x) falls on all of them alike.
-    per_round = {k: [] for k in jobs}
-    for _ in range(r):
-        for k, (fn, xs, count) in jobs.items():
-            count = count or jax.tree.leaves(xs)[0].shape[0]
-            t1 = time.perf_counter()
-            jax.block_until_ready(fn(xs))
-            per_round[k].append((time.perf_counter() - t1) / count * 1e6)
-    loop = np.array(per_round["loop"])
-    rounds = {k: (np.array(v) - (loop if k not in ("loop", "rollout (as `newtonjax walk`)") else 0.0))
-              for k, v in per_round.items()}
-    us = {k: float(np.median(v)) for k, v in rounds.items()}
-    spread = {k: [float(np.min(v)), float(np.max(v))] for k, v in rounds.items()}
+        cases["core step, touch-down"] = case(core_map, draw(ev_idx))
+    # Every stage once (compile), then rounds of all of them in turn, so that the machine's
+    # drifting speed (this VM's runs scatter by up to 2x) falls on all of them alike.
+    print(f"timing {len(cases)} stages: a compile each, then {r} rounds")
+    timed = common.interleave(cases, r)
+    loop = timed["loop"]["median_s"] / timed["loop"]["work"] * 1e6
+    net = {k: (0.0 if k in ("loop", "rollout (as `newtonjax walk`)") else loop) for k in timed}
+    us = {k: v["median_s"] / v["work"] * 1e6 - net[k] for k, v in timed.items()}
+    spread = {k: [v["min_s"] / v["work"] * 1e6 - net[k], v["max_s"] / v["work"] * 1e6 - net[k]]
+              for k, v in timed.items()}
     cs = np.array(list(groups), float)
     ts = np.array([us[f"core step, {c} solves"] for c in groups])
     per_solve, fixed = np.polyfit(cs, ts, 1) if len(cs) > 1 else (float("nan"), float(ts[0]))
     core_ev = us.get("core step, touch-down", float("nan"))
     print(f"\nper step, µs, median [min, max] of {r} rounds (compiled maps over the walk's states, "
           f"loop overhead {us['loop']:.1f} µs taken off):")
-    for k in jobs:
+    for k in cases:
         extra = f"  ({len(groups[int(k.split()[2])])} of {len(sample)} counted steps)" if k.endswith("solves") else ""
         print(f"  {k:36s} {us[k]:8.1f}  [{spread[k][0]:.1f}, {spread[k][1]:.1f}]{extra}")
     print(f"  fit through the groups: {fixed:.0f} + {per_solve:.0f} x solves; touch-down steps "
           f"{solves_ev.mean() if len(ev_idx) else float('nan'):.1f} solves")
-    us["rollout"] = us["rollout (as `newtonjax walk`)"]
-    us["step"] = us["Program.step"]
     f_ev = len(ev_idx) / n
     n_ne = float(solves_ne.mean())
     core_ne = fixed + per_solve * n_ne
@@ -247,10 +237,10 @@ def main(argv=None) -> int:
             us["core step"] - us["assembly"] - solves - extra_ev,
         f"touch-down steps, beyond an ordinary step ({len(ev_idx)} of {n} steps)": extra_ev,
         "remainder: Program.step's blow-up guard, the recording, the scan":
-            us["rollout"] - us["controller"] - us["core step"],
+            us["rollout (as `newtonjax walk`)"] - us["controller"] - us["core step"],
     }
     print("\nwhere an average step's time goes:")
-    total = us["rollout"]
+    total = us["rollout (as `newtonjax walk`)"]
     for k, v in share.items():
         print(f"  {k:80s} {v:8.1f} µs  {100 * v / total:5.1f}%")
     if args.json:
@@ -259,10 +249,10 @@ def main(argv=None) -> int:
             "us_per_step": us, "us_min_max": spread, "solves_per_step": {"no_touchdown": n_ne,
                                                    "touchdown": float(solves_ev.mean()) if len(ev_idx) else None},
             "core_by_solves_us": {str(c): us[f"core step, {c} solves"] for c in groups},
-            "counted_steps_by_solves": {str(c): int(len(idx)) for c, idx in groups.items()}, "core_fit_us": {"fixed": float(fixed), "per_solve": float(per_solve)},
+            "counted_steps_by_solves": {str(c): int(len(idx)) for c, idx in groups.items()},
+            "core_fit_us": {"fixed": float(fixed), "per_solve": float(per_solve)},
             "core_touchdown_us": core_ev,
-            "share_us": share, "machine": {"cpu": _cpu_model(), "cores": os.cpu_count()},
-            "versions": {"jax": jax.__version__}, "date": time.strftime("%Y-%m-%d"),
+            "share_us": share, "machine": common.machine_info(),
         }, force=args.force)
         print(f"wrote {args.json}")
     return 0
