@@ -45,15 +45,14 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     prog = walking_program(nj.load_model("biped"))
-    base = jax.tree.map(lambda x: jnp.asarray(x, float), WalkParams(launch_time=args.launch_time))
-    space = tuning.ParamSpace(base, [tuning.Bounded(n) for n in NAMES])
+    space = tuning.ParamSpace(WalkParams(launch_time=args.launch_time), [tuning.Bounded(n) for n in NAMES])
     scenario = tuning.Scenario(prog, int(round(args.seconds / 1e-3)), 1e-3)
 
     def f(z):
         traj = scenario.run(space.params(z)).traj
         return jnp.stack([traj.pos[-1, 0, 0], jnp.sum(traj.touchdown).astype(float)])
 
-    z0 = space.unconstrained(base)
+    z0 = space.unconstrained(space.base)  # the base with every leaf a float64 array
     E = jnp.eye(len(NAMES))
     t0 = time.perf_counter()
     values, J = jax.jit(jax.vmap(lambda v, z: jax.jvp(f, (z,), (v,)), in_axes=(0, None)))(E, z0)
