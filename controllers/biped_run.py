@@ -536,6 +536,7 @@ def statistics_rows(model, program, metrics: dict) -> list[tuple[str, object]]:
         ("max tensile contact force", f"{_num(m['max_tensile_contact_force'], '.3e', ' N')} (<= 0: contacts only push)"),
         ("friction cone violation", f"{_num(m['friction_cone_violation'], '.3e', ' N')} (<= 0: inside the cone)"),
         ("foot slip", _num(m["foot_slip"], ".3e", " m/s")),
+        ("max penetration", f"{_num(m.get('max_penetration'), '.3e', ' m')} (contact points inside the terrain)"),
         ("max constraint error", _num(m["max_constraint_error"], ".3e")),
         ("max solver residual", _num(m["max_solver_residual"], ".3e")),
         ("active-set passes unsettled", f"{m['unsettled_steps']} steps"),

@@ -223,3 +223,22 @@ def test_the_settled_solve_returns_what_the_search_found_and_the_solves_derivati
     g = jax.grad(lambda v: jnp.sum(settled(v)[-3:]))(0.01)
     g_ref = jax.grad(lambda v: jnp.sum(solved(v)[-3:]))(0.01)
     np.testing.assert_allclose(float(g), float(g_ref), rtol=1e-12)
+
+
+def test_penetration_metric_reads_the_depth_and_hard_contact_pushes_it_out():
+    from tuning.metrics import penetration
+
+    # A ball started 2 mm inside the floor: the metric reads the depth at the start, and the
+    # contact rows push the ball out to the touch tolerance.
+    model = nj.build_model(_ball(-0.002, 0.0))
+    _, tr = nj.rollout(model, nj.init_state(model), 300, 1e-3)
+    pen = np.asarray(penetration(model, tr))[:, 0]
+    print(f"ball 2 mm in: penetration {pen[0]:.3e} m at the start, {pen[-1]:.2e} m after 0.3 s")
+    assert abs(pen[0] - 0.002) < 1e-12
+    assert pen[-1] < 1e-6
+    # A bouncing ball: touch-downs are isolated at the surface, so no record is inside it.
+    model = nj.build_model(_ball(1.0, 0.5))
+    _, tr = nj.rollout(model, nj.init_state(model), 1500, 1e-3)
+    deepest = float(np.max(np.asarray(penetration(model, tr))))
+    print(f"bouncing ball, 1.5 s: deepest {deepest:.2e} m")
+    assert deepest < 1e-6

@@ -412,7 +412,7 @@ def test_a_walk_that_blows_up_stops_and_keeps_its_outputs(tmp_path):
 # tests hold the gait to walking (or climbing) without a fall, with honest contact.
 
 HONEST = ["--max-max-tensile-contact-force", "1e-6", "--max-friction-cone-violation", "1e-6",
-          "--max-foot-slip", "1e-3"]
+          "--max-foot-slip", "1e-3", "--max-max-penetration", "1e-6"]
 
 
 @pytest.fixture(scope="module")
@@ -439,7 +439,8 @@ def _pipeline(out, rc):
     verdict = main(["check-gait", str(out), "--no-fall", *HONEST])
     assert verdict in (0, 1)
     assert (verdict == 0) == (not m["fell"] and not m["diverged"] and m["max_tensile_contact_force"] <= 1e-6
-                              and m["friction_cone_violation"] <= 1e-6 and m["foot_slip"] <= 1e-3)
+                              and m["friction_cone_violation"] <= 1e-6 and m["foot_slip"] <= 1e-3
+                              and m["max_penetration"] <= 1e-6)
     return m
 
 

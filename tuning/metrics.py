@@ -61,7 +61,7 @@ UNITS = {
     "time_to_fall": "s", "distance": "m", "mean_speed": "m/s", "steps": "heel strikes",
     "step_length": "m", "cadence": "steps/min", "torso_height_min": "m", "torso_pitch_rms": "deg",
     "torso_tilt_max": "deg", "max_tensile_contact_force": "N", "friction_cone_violation": "N",
-    "foot_slip": "m/s", "peak_joint_torque": "N m", "cost_of_transport": "1",
+    "foot_slip": "m/s", "max_penetration": "m", "peak_joint_torque": "N m", "cost_of_transport": "1",
     "max_constraint_error": "m", "wall_time": "s", "steps_per_second": "1/s", "compile_time": "s",
     "run_time": "s", "sim_time": "s", "height_gained": "m", "max_solver_residual": "1",
 }
@@ -158,6 +158,15 @@ def contact_frames(model: Model, traj: Trajectory):
     vn = jnp.sum(geom.vel * geom.normal, -1, keepdims=True)
     vt = geom.vel - vn * geom.normal
     return _previous(geom.normal), _previous(geom.mu), jnp.linalg.norm(vt, axis=-1)
+
+
+def penetration(model: Model, traj: Trajectory):
+    """Per record and contact slot, how deep the contact point is inside the terrain (or
+    the other body) in the recorded state: max(-gap, 0), m, (T, K). Hard contact keeps it
+    at the touch tolerance; a step that let a touching point move into the surface with no
+    force (a contact left off while it closes) shows here."""
+    geom = jax.vmap(lambda b: contact_geometry(model, kinematics(model, b)))(_body_states(traj))
+    return jnp.maximum(-geom.dist, 0.0)
 
 
 def normal_forces(model: Model, traj: Trajectory, frames=None):
@@ -424,7 +433,7 @@ def _f(x):
 def metric_arrays(model: Model, traj: Trajectory, torso: str = "torso") -> dict:
     """The per-record arrays `gait_metrics` reduces, in one compiled function: `torso_height`,
     `torso_tilt`, `torso_pitch`, `com` (T, 3), `normal_force`, `tangential_force` (|f_t|),
-    `mu`, `slip_speed` (T, K), `joint_torque` (|tau|), `joint_power` (T, J)."""
+    `mu`, `slip_speed`, `penetration` (T, K), `joint_torque` (|tau|), `joint_power` (T, J)."""
     frames = contact_frames(model, traj)
     fn, ft, mu = normal_forces(model, traj, frames)
     torque, force, w_rel, v_rel = _joint_motion(model, traj)
@@ -433,7 +442,7 @@ def metric_arrays(model: Model, traj: Trajectory, torso: str = "torso") -> dict:
         "torso_height": torso_height(model, traj, torso), "torso_tilt": torso_tilt(model, traj, torso),
         "torso_pitch": torso_pitch(model, traj, torso), "com": com_position(model, traj),
         "normal_force": fn, "tangential_force": jnp.linalg.norm(ft, axis=-1), "mu": mu,
-        "slip_speed": frames[2], "joint_torque": jnp.linalg.norm(torque + force, axis=-1), "joint_power": power,
+        "slip_speed": frames[2], "penetration": penetration(model, traj), "joint_torque": jnp.linalg.norm(torque + force, axis=-1), "joint_power": power,
     }
 
 
@@ -465,7 +474,8 @@ def gait_metrics(model: Model, traj: Trajectory, machine, state_names, wall_time
     `torso_pitch_rms` (deg), `cost_of_transport` (see `cost_of_transport`; None when the
     figure did not move forward); over the whole run: `torso_height_min` (m above the
     terrain), `max_tensile_contact_force`, `friction_cone_violation` (N, <= 0 within
-    solver precision for honest contact), `foot_slip` (m/s), `peak_joint_torque` (N m),
+    solver precision for honest contact), `foot_slip` (m/s), `max_penetration` (m, see
+    `penetration`), `peak_joint_torque` (N m),
     `max_constraint_error`; `wall_time`, `steps_per_second`; extras `heel_strike_times`,
     `heel_strike_sides`, `final_machine_state`, `time_in_state`, `pushes`, `units`, `worst`
     (when, and at which contact body or joint, each physics check had its worst value)...
@@ -531,6 +541,7 @@ def gait_metrics(model: Model, traj: Trajectory, machine, state_names, wall_time
     tensile, tensile_at = worst(-a["normal_force"], slot_bodies)
     cone, cone_at = worst(a["tangential_force"] - a["mu"] * a["normal_force"], slot_bodies)
     slip, slip_at = worst(np.where(stuck, a["slip_speed"], 0.0), slot_bodies)
+    pen, pen_at = worst(a["penetration"], slot_bodies)
     peak, peak_at = worst(torque_mag, list(model.joint_names))
     if peak_at is not None:
         peak_at["time"] = round(float(t[1:][np.argmax(torque_mag.max(1))]), 6)
@@ -558,9 +569,10 @@ def gait_metrics(model: Model, traj: Trajectory, machine, state_names, wall_time
         "max_tensile_contact_force": _f(tensile),
         "friction_cone_violation": _f(cone),
         "foot_slip": _f(slip),
+        "max_penetration": _f(pen),
         "peak_joint_torque": _f(peak),
         "worst": {"max_tensile_contact_force": tensile_at, "friction_cone_violation": cone_at, "foot_slip": slip_at,
-                  "peak_joint_torque": peak_at},
+                  "max_penetration": pen_at, "peak_joint_torque": peak_at},
         "peak_joint_torque_by_joint": peak_by_joint,
         "cost_of_transport": _f(work / (weight * d)) if d > 0 and weight > 0 else None,
         "max_constraint_error": _f(np.max(np.asarray(traj.constraint_error))),
@@ -592,7 +604,7 @@ __all__ = [
     "REQUIRED_KEYS", "com_position", "contact_frames", "cost_of_transport", "distance", "fall_margin",
     "fallen", "foot_slip", "friction_cone_violation", "gait_metrics", "ground_height", "heel_strikes",
     "joint_power", "joint_torque_magnitudes", "joint_torques", "mean_speed", "normal_forces",
-    "peak_joint_torque", "soft_abs", "soft_fall", "soft_max", "soft_min", "soft_time_to_fall",
+    "peak_joint_torque", "penetration", "soft_abs", "soft_fall", "soft_max", "soft_min", "soft_time_to_fall",
     "soft_torso_height_min", "tensile_contact_force", "torso_height", "torso_height_min", "torso_pitch",
     "torso_pitch_rms", "torso_tilt",
 ]
