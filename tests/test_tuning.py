@@ -280,6 +280,43 @@ def test_committed_configs_load():
         assert data["problem"]["name"] == "walk" and data["params"] and data["objective"]
 
 
+def test_anchored_rollout_has_the_plain_value_and_the_derivatives_through_every_chunk():
+    # The arm has no contact (no discrete choices): anchoring must change nothing, values
+    # bitwise, derivatives to rounding, in both modes; only the chunk starts' values come
+    # from the anchors (a perturbed anchor moves the value, not the derivative chain).
+    cfg = config_from_dict(ARM_CONFIG)
+    obj, space = cfg.objective, cfg.space
+    sc = obj.scenario
+    assert sc.n_steps == 100
+    ck = tuning.Scenario(sc.program, sc.n_steps, sc.dt, checkpoint=30)  # 3 chunks and a rest of 10
+    z0 = space.unconstrained(cfg.params0)
+    A = jax.jit(lambda z: ck.anchors(space.params(z)))(z0)
+    assert A.t.shape == (4,)
+    np.testing.assert_allclose(np.asarray(A.t), [0.0, 0.06, 0.12, 0.18], atol=1e-12)
+    tip = lambda r: r.traj.pos[-1, -1]  # noqa: E731  (the last body's final position)
+    plain = jax.jit(lambda z: tip(sc.run(space.params(z))))
+    anch = lambda z, A: tip(ck.run(space.params(z), anchors=A))  # noqa: E731
+    np.testing.assert_array_equal(np.asarray(jax.jit(anch)(z0, A)), np.asarray(plain(z0)))
+    J_plain = np.asarray(jax.jit(jax.jacfwd(lambda z: tip(sc.run(space.params(z)))))(z0))
+    J_fwd = np.asarray(jax.jit(jax.jacfwd(anch))(z0, A))
+    J_rev = np.asarray(jax.jit(jax.jacrev(anch))(z0, A))
+    assert np.abs(J_plain).max() > 1e-3
+    np.testing.assert_allclose(J_fwd, J_plain, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(J_rev, J_plain, rtol=1e-9, atol=1e-12)
+    # The last chunk restarts from its anchor: move the anchor and the end moves with it.
+    moved = eqx.tree_at(lambda s: s.bodies.pos, A, A.bodies.pos.at[3].add(1e-3))
+    assert float(jnp.abs(jax.jit(anch)(z0, moved) - plain(z0)).max()) > 1e-4
+    # anchor=True computes them itself; anchors without chunks are an error.
+    auto = tuning.Scenario(sc.program, sc.n_steps, sc.dt, anchor=True)
+    np.testing.assert_array_equal(np.asarray(jax.jit(lambda z: tip(auto.run(space.params(z))))(z0)),
+                                  np.asarray(plain(z0)))
+    with pytest.raises(ValueError, match="anchors need"):
+        sc.run(space.params(z0), anchors=A)
+    assert config_from_dict(dict(ARM_CONFIG, problem=dict(ARM_CONFIG["problem"], anchor=True))).objective.scenario.anchor
+    with pytest.raises(ValueError, match=r"\[problem\] anchor must be true or false"):
+        config_from_dict(dict(ARM_CONFIG, problem=dict(ARM_CONFIG["problem"], anchor="yes")))
+
+
 def test_config_errors_name_the_entry():
     bad = dict(ARM_CONFIG, params={"reach_duraton": {"lower": 0.1, "upper": 3.0}})
     with pytest.raises(ValueError, match="did you mean 'reach_duration'"):

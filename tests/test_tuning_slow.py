@@ -33,11 +33,52 @@ N_STEPS = 1000  # 1 s: launch 0.15 s, swings of 0.2 s: several heel strikes
 NAMES = ("time_in_air", "balance_kp", "step_length")
 
 
+KINEMATIC = [tuning.Term("speed", target=0.1, scale=0.1), tuning.Term("torso_pitch", scale=0.05),
+             tuning.Term("fall", kind="max", scale=0.1)]
+
+
+def test_gait_loss_gradient_forward_and_reverse_mode_agree_along_one_walk():
+    # The walk launched at 2.5 s, over 6 s: its first heel strike at 3.0 s, and one more. A
+    # gradient compiled for differentiation rounds differently from the forward run, and
+    # past a strike the walk takes another way (over 5 s, value_and_grad once returned a
+    # loss of 0.187 against the forward's 0.0131). Anchored (`Scenario.anchors`), every
+    # step restarts from the forward run's state, so value and derivatives, in both modes,
+    # belong to the forward's walk. The loss reads the motion only (speed, pitch, fall):
+    # the joint torques' share of the ground's internal force between the two feet is
+    # fixed by a 1e-12 regularisation, and rounds differently between programs by 1e-2 N.
+    model = nj.load_model("biped")
+    prog = walking_program(model)
+    space = tuning.ParamSpace(WalkParams(launch_time=2.5), [tuning.Bounded(n) for n in NAMES])
+    n = 6000
+    plain = tuning.Scenario(prog, n, 1e-3)
+    anchored = tuning.Scenario(prog, n, 1e-3, checkpoint=1)
+
+    def loss(r):
+        res = jnp.stack([math.sqrt(t.weight) * t.residual(t.metric(r)) for t in KINEMATIC])
+        return jnp.sum(res * res)
+
+    z0 = space.unconstrained(space.base)
+    traj = jax.jit(lambda z: plain.run(space.params(z)).traj)(z0)
+    strikes = tuning.metrics.heel_strikes(model, traj)
+    assert len(strikes) >= 2, strikes
+    value = float(jax.jit(lambda z: loss(plain.run(space.params(z))))(z0))
+    A = jax.jit(lambda z: anchored.anchors(space.params(z)))(z0)
+    f = lambda z, A: loss(anchored.run(space.params(z), anchors=A))  # noqa: E731
+    v, jr = jax.jit(jax.value_and_grad(f))(z0, A)
+    assert abs(float(v) - value) <= 1e-9 * abs(value), (float(v), value)
+    E = jnp.eye(3)
+    _, jf = jax.jit(jax.vmap(lambda e, z, A: jax.jvp(lambda y: f(y, A), (z,), (e,)), in_axes=(0, None, None)))(E, z0, A)
+    print("loss", value, "reverse", np.asarray(jr), "forward", np.asarray(jf))
+    assert np.all(np.abs(np.asarray(jf)) > 1e-3)  # each parameter moves the loss
+    np.testing.assert_allclose(np.asarray(jr), np.asarray(jf), rtol=1e-8)
+
+
 @pytest.mark.xfail(run=False, reason="not yet passing: AD and central differences through the walking rollout "
                    "disagree. With launch_time 2.5 over 5 s (2026-12-20), d(pelvis x)/d(time_in_air) is -0.083 by AD "
                    "and 0.17, 920, 0.019, -0.15 by FD at h = 1e-3..1e-6, and the +-h rollouts log different numbers "
                    "of touch-downs even at h = 1e-6: the metric jumps where contact-mode and step-quantised "
-                   "transition decisions move. This scenario (launch 0.15 s, swings of 0.2 s) also falls "
+                   "transition decisions move; benchmarks/strike_phase.py shows a strike's outcome jumping with "
+                   "its fraction of the step. This scenario (launch 0.15 s, swings of 0.2 s) also falls "
                    "(loss 1.7e7, 3 touch-downs, not >= 8); issue 6 is open on this")
 def test_gait_loss_gradient_through_heel_strikes_matches_central_differences():
     model = nj.load_model("biped")

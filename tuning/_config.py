@@ -8,6 +8,7 @@ name = "walk"          # "walk": the biped's walking program; "arm": the planar 
 dt = 0.001
 seconds = 2.0          # the horizon (the last stage's, when [[stages]] are given)
 checkpoint = 100       # steps per reverse-mode checkpoint chunk (optional)
+anchor = false         # differentiate along a plain forward run (`Scenario.anchor`; optional)
 pushes = [[1.0, 0.0, 150.0, 0.0, 0.2]]   # optional: (time, fx, fy, fz, duration)
 
 [start]                # parameter values to start from (the rest: the defaults)
@@ -154,9 +155,13 @@ def config_from_dict(data: Mapping, path="<config>") -> TuneConfig:
         if need not in data or not data[need]:
             raise ValueError(f"{path}: missing [{need}] (see tuning._config for an example)")
     prob = dict(data.get("problem", {}))
-    bad = set(prob) - {"name", "dt", "seconds", "checkpoint", "pushes"}
+    bad = set(prob) - {"name", "dt", "seconds", "checkpoint", "anchor", "pushes"}
     if bad:
-        raise _err(path, "problem", f"unknown keys {sorted(bad)} (allowed: name, dt, seconds, checkpoint, pushes)")
+        raise _err(path, "problem",
+                   f"unknown keys {sorted(bad)} (allowed: name, dt, seconds, checkpoint, anchor, pushes)")
+    anchor = prob.get("anchor", False)
+    if not isinstance(anchor, bool):
+        raise _err(path, "problem", f"anchor must be true or false, got {anchor!r}")
     name = str(prob.get("name", "walk"))
     try:
         program, defaults, metrics = problem(name)
@@ -247,7 +252,7 @@ def config_from_dict(data: Mapping, path="<config>") -> TuneConfig:
     verify = data.get("verify", {})
     vs = verify.get("seconds")
     vs = None if vs is None else _number(path, "verify", "seconds", vs, positive=True)
-    scenario = Scenario(program, stages[-1].n_steps, dt, tuple(pushes), ck)
+    scenario = Scenario(program, stages[-1].n_steps, dt, tuple(pushes), ck, anchor)
     return TuneConfig(pathlib.Path(path), name, Objective(scenario, terms), space, params0, solver, max_steps,
                       _number(path, "solver", "rtol", sol.get("rtol", 1e-5), positive=True),
                       _number(path, "solver", "atol", sol.get("atol", 1e-6), positive=True), autodiff, tuple(stages),
