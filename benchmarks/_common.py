@@ -129,6 +129,15 @@ def _git_commit() -> str | None:
         return None
 
 
+def write_json(path, obj) -> None:
+    """`obj` as indented JSON at `path`, whole or not at all (written beside it, then renamed)."""
+    import json
+    tmp = f"{path}.tmp"
+    with open(tmp, "w") as fh:
+        json.dump(obj, fh, indent=1)
+    os.replace(tmp, path)
+
+
 def machine_info(mjx_version: str | None = None) -> dict:
     """Date, machine (cores, CPU model, load), package versions and the commit measured."""
     import jax

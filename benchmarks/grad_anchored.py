@@ -18,8 +18,6 @@ unanchored, the program compiled for differentiation may walk another way.
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import os
 import sys
 
@@ -56,19 +54,18 @@ def main(argv=None) -> int:
     prog = walking_program(nj.load_model("biped"))
     space = tuning.ParamSpace(WalkParams(launch_time=args.launch_time), [tuning.Bounded(n) for n in NAMES])
     n = int(round(args.seconds / 1e-3))
-    plain = tuning.Scenario(prog, n, 1e-3)
-    anchored = tuning.Scenario(prog, n, 1e-3, checkpoint=1)
-    ckpt = tuning.Scenario(prog, n, 1e-3, checkpoint=50)
+    plain, anchored, ckpt = (tuning.Objective(tuning.Scenario(prog, n, 1e-3, checkpoint=c), TERMS)
+                             for c in (None, 1, 50))
 
-    def loss(r):
-        res = jnp.stack([math.sqrt(t.weight) * t.residual(t.metric(r)) for t in TERMS])
+    def loss(obj, z, A=None):
+        res = obj.evaluate(space.params(z), anchors=A)[0]
         return jnp.sum(res * res)
 
     z0 = space.unconstrained(space.base)
-    fwd = jax.jit(lambda z: loss(plain.run(space.params(z))))
-    anchors = jax.jit(lambda z: anchored.anchors(space.params(z)))
-    vg_anchored = jax.jit(jax.value_and_grad(lambda z, A: loss(anchored.run(space.params(z), anchors=A))))
-    vg_ckpt = jax.jit(jax.value_and_grad(lambda z: loss(ckpt.run(space.params(z)))))
+    fwd = jax.jit(lambda z: loss(plain, z))
+    anchors = jax.jit(lambda z: anchored.scenario.anchors(space.params(z)))
+    vg_anchored = jax.jit(jax.value_and_grad(lambda z, A: loss(anchored, z, A)))
+    vg_ckpt = jax.jit(jax.value_and_grad(lambda z: loss(ckpt, z)))
     box = {}
 
     def run_anchored():
@@ -105,10 +102,7 @@ def main(argv=None) -> int:
         print(f"| {k} | {t['compile_s']:.0f} | {t['median_s']:.2f} [{t['min_s']:.2f}, {t['max_s']:.2f}] | {ratio} "
               f"| {v:.12g} | {v - value:+.2e} | {gtxt} |")
     if args.json:
-        tmp = args.json + ".tmp"
-        with open(tmp, "w") as fh:
-            json.dump(out, fh, indent=1)
-        os.replace(tmp, args.json)
+        common.write_json(args.json, out)
         print(f"wrote {args.json}")
     return 0
 

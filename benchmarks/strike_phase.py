@@ -21,7 +21,6 @@ Measured 2026-12-20 (README, "Not done yet" in "Tuning"); the figures are in
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -38,7 +37,7 @@ import numpy as np  # noqa: E402
 
 import newtonjax as nj  # noqa: E402
 import tuning  # noqa: E402
-from _common import machine_info  # noqa: E402
+from _common import machine_info, write_json  # noqa: E402
 from controllers.walking import WalkParams, walking_program  # noqa: E402
 
 MODE_LETTER = "OTSH"  # off, stick, slide, hold (newtonjax._contact)
@@ -111,11 +110,7 @@ def main(argv=None) -> int:
     print(f"pelvis z {args.after} s later: neighbours differ by {typical:.1e} m (median) and up to "
           f"{dz_steps.max():.1e} m; range {z.max() - z.min():.1e} m over the sweep")
     if args.json:
-        out = dict(args=vars(args), machine=machine_info(), runs=rows, summary=summary, wall_s=wall)
-        tmp = args.json + ".tmp"
-        with open(tmp, "w") as fh:
-            json.dump(out, fh, indent=1)
-        os.replace(tmp, args.json)
+        write_json(args.json, dict(args=vars(args), machine=machine_info(), runs=rows, summary=summary, wall_s=wall))
         print(f"wrote {args.json}")
     return 0
 

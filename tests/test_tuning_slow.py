@@ -51,23 +51,22 @@ def test_gait_loss_gradient_forward_and_reverse_mode_agree_along_one_walk():
     space = tuning.ParamSpace(WalkParams(launch_time=2.5), [tuning.Bounded(n) for n in NAMES])
     n = 6000
     plain = tuning.Scenario(prog, n, 1e-3)
-    anchored = tuning.Scenario(prog, n, 1e-3, checkpoint=1)
+    anchored = tuning.Objective(tuning.Scenario(prog, n, 1e-3, checkpoint=1), KINEMATIC)
 
-    def loss(r):
-        res = jnp.stack([math.sqrt(t.weight) * t.residual(t.metric(r)) for t in KINEMATIC])
+    def loss(z, A):
+        res = anchored.evaluate(space.params(z), anchors=A)[0]
         return jnp.sum(res * res)
 
     z0 = space.unconstrained(space.base)
     traj = jax.jit(lambda z: plain.run(space.params(z)).traj)(z0)
     strikes = tuning.metrics.heel_strikes(model, traj)
     assert len(strikes) >= 2, strikes
-    value = float(jax.jit(lambda z: loss(plain.run(space.params(z))))(z0))
-    A = jax.jit(lambda z: anchored.anchors(space.params(z)))(z0)
-    f = lambda z, A: loss(anchored.run(space.params(z), anchors=A))  # noqa: E731
-    v, jr = jax.jit(jax.value_and_grad(f))(z0, A)
+    value = float(jax.jit(lambda z: tuning.Objective(plain, KINEMATIC).loss(space.params(z))[0])(z0))
+    A = jax.jit(lambda z: anchored.scenario.anchors(space.params(z)))(z0)
+    v, jr = jax.jit(jax.value_and_grad(loss))(z0, A)
     assert abs(float(v) - value) <= 1e-9 * abs(value), (float(v), value)
     E = jnp.eye(3)
-    _, jf = jax.jit(jax.vmap(lambda e, z, A: jax.jvp(lambda y: f(y, A), (z,), (e,)), in_axes=(0, None, None)))(E, z0, A)
+    _, jf = jax.jit(jax.vmap(lambda e, z, A: jax.jvp(lambda y: loss(y, A), (z,), (e,)), in_axes=(0, None, None)))(E, z0, A)
     print("loss", value, "reverse", np.asarray(jr), "forward", np.asarray(jf))
     assert np.all(np.abs(np.asarray(jf)) > 1e-3)  # each parameter moves the loss
     np.testing.assert_allclose(np.asarray(jr), np.asarray(jf), rtol=1e-8)

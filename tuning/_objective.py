@@ -177,9 +177,10 @@ class Objective(eqx.Module):
         """The same objective over another horizon."""
         return Objective(self.scenario.with_steps(n_steps), self.terms)
 
-    def evaluate(self, params) -> tuple[jax.Array, dict]:
-        """`(residual vector, metric values)` of one rollout with `params`."""
-        r = self.scenario.run(params)
+    def evaluate(self, params, anchors=None) -> tuple[jax.Array, dict]:
+        """`(residual vector, metric values)` of one rollout with `params` (`anchors`: as
+        for `Scenario.run`)."""
+        r = self.scenario.run(params, anchors=anchors)
         values = {t.name: t.metric(r) for t in self.terms}
         res = jnp.stack([math.sqrt(t.weight) * t.residual(values[t.name]) for t in self.terms])
         return res, values

@@ -69,6 +69,13 @@ class Scenario(eqx.Module):
             return 1
         return self.checkpoint if self.checkpoint is not None and self.checkpoint < self.n_steps else None
 
+    def _anchor_chunk(self) -> int:
+        """The chunk that anchors are taken at, or the error saying there is none."""
+        if self._chunk is None:
+            raise ValueError("anchors need a checkpointed scenario (checkpoint < n_steps, or anchor=True): "
+                             f"checkpoint is {self.checkpoint}, n_steps {self.n_steps}")
+        return self._chunk
+
     def run(self, params, anchors=None) -> Rollout:
         """Roll the program out with `params` (jittable, differentiable in `params`).
 
@@ -77,12 +84,9 @@ class Scenario(eqx.Module):
         chunks. See `Scenario.anchors`."""
         prog = self.program
         state = prog.init_state(params)
-        chunk = self._chunk
-        if anchors is not None and chunk is None:
-            raise ValueError("anchors need a checkpointed scenario (checkpoint < n_steps, or anchor=True): "
-                             f"checkpoint is {self.checkpoint}, n_steps {self.n_steps}")
         if anchors is None and self.anchor:
             anchors = self.anchors(params)
+        chunk = self._chunk if anchors is None else self._anchor_chunk()
         if chunk is None:
             final, traj, machine = prog.rollout(state, self.n_steps, self.dt, params, self.pushes)
         else:
@@ -104,10 +108,7 @@ class Scenario(eqx.Module):
         rounding of a recomputed chunk can only act within that chunk. Compute them once
         per parameter set, in their own jitted call, and pass the same anchors to every
         derivative."""
-        chunk = self._chunk
-        if chunk is None:
-            raise ValueError(f"anchors need checkpoint < n_steps, or anchor=True (checkpoint {self.checkpoint}, "
-                             f"n_steps {self.n_steps})")
+        chunk = self._anchor_chunk()
         params = jax.lax.stop_gradient(params)
         prog, dt, pushes = self.program, self.dt, self.pushes
 

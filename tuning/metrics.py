@@ -147,25 +147,33 @@ def torso_pitch(model: Model, traj: Trajectory, torso: str = "torso"):
     return jnp.arctan2(r[:, 0, 2], r[:, 2, 2])
 
 
-def contact_frames(model: Model, traj: Trajectory):
+def contact_geometries(model: Model, traj: Trajectory):
+    """The contact geometry (`newtonjax._contact.ContactGeom`) of every recorded state,
+    stacked over the records: what `contact_frames` and `penetration` read."""
+    return jax.vmap(lambda b: contact_geometry(model, kinematics(model, b)))(_body_states(traj))
+
+
+def contact_frames(model: Model, traj: Trajectory, geom=None):
     """Per record, the contact geometry: `(normal, mu, tangential point speed)`.
 
     `normal` (T, K, 3) and `mu` (T, K) are those of the state each step started from (the
     frame of the force recorded with it); the tangential speed (T, K) of each contact point
-    is that of the recorded (end of step) state.
+    is that of the recorded (end of step) state. `geom`: `contact_geometries(model, traj)`
+    if already computed.
     """
-    geom = jax.vmap(lambda b: contact_geometry(model, kinematics(model, b)))(_body_states(traj))
+    geom = contact_geometries(model, traj) if geom is None else geom
     vn = jnp.sum(geom.vel * geom.normal, -1, keepdims=True)
     vt = geom.vel - vn * geom.normal
     return _previous(geom.normal), _previous(geom.mu), jnp.linalg.norm(vt, axis=-1)
 
 
-def penetration(model: Model, traj: Trajectory):
+def penetration(model: Model, traj: Trajectory, geom=None):
     """Per record and contact slot, how deep the contact point is inside the terrain (or
     the other body) in the recorded state: max(-gap, 0), m, (T, K). Hard contact keeps it
     at the touch tolerance; a step that let a touching point move into the surface with no
-    force (a contact left off while it closes) shows here."""
-    geom = jax.vmap(lambda b: contact_geometry(model, kinematics(model, b)))(_body_states(traj))
+    force (a contact left off while it closes) shows here. `geom`:
+    `contact_geometries(model, traj)` if already computed."""
+    geom = contact_geometries(model, traj) if geom is None else geom
     return jnp.maximum(-geom.dist, 0.0)
 
 
@@ -434,7 +442,8 @@ def metric_arrays(model: Model, traj: Trajectory, torso: str = "torso") -> dict:
     """The per-record arrays `gait_metrics` reduces, in one compiled function: `torso_height`,
     `torso_tilt`, `torso_pitch`, `com` (T, 3), `normal_force`, `tangential_force` (|f_t|),
     `mu`, `slip_speed`, `penetration` (T, K), `joint_torque` (|tau|), `joint_power` (T, J)."""
-    frames = contact_frames(model, traj)
+    geom = contact_geometries(model, traj)
+    frames = contact_frames(model, traj, geom)
     fn, ft, mu = normal_forces(model, traj, frames)
     torque, force, w_rel, v_rel = _joint_motion(model, traj)
     power = (jnp.sum(torque * w_rel, -1) + jnp.sum(force * v_rel, -1)).at[0].set(0.0)
@@ -442,7 +451,8 @@ def metric_arrays(model: Model, traj: Trajectory, torso: str = "torso") -> dict:
         "torso_height": torso_height(model, traj, torso), "torso_tilt": torso_tilt(model, traj, torso),
         "torso_pitch": torso_pitch(model, traj, torso), "com": com_position(model, traj),
         "normal_force": fn, "tangential_force": jnp.linalg.norm(ft, axis=-1), "mu": mu,
-        "slip_speed": frames[2], "penetration": penetration(model, traj), "joint_torque": jnp.linalg.norm(torque + force, axis=-1), "joint_power": power,
+        "slip_speed": frames[2], "penetration": penetration(model, traj, geom),
+        "joint_torque": jnp.linalg.norm(torque + force, axis=-1), "joint_power": power,
     }
 
 
@@ -601,7 +611,7 @@ def gait_metrics(model: Model, traj: Trajectory, machine, state_names, wall_time
 
 
 __all__ = [
-    "REQUIRED_KEYS", "com_position", "contact_frames", "cost_of_transport", "distance", "fall_margin",
+    "REQUIRED_KEYS", "com_position", "contact_frames", "contact_geometries", "cost_of_transport", "distance", "fall_margin",
     "fallen", "foot_slip", "friction_cone_violation", "gait_metrics", "ground_height", "heel_strikes",
     "joint_power", "joint_torque_magnitudes", "joint_torques", "mean_speed", "normal_forces",
     "peak_joint_torque", "penetration", "soft_abs", "soft_fall", "soft_max", "soft_min", "soft_time_to_fall",
