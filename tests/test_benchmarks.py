@@ -142,3 +142,38 @@ def test_push_trial_reports_a_fall_before_a_blow_up_as_the_fall(monkeypatch):
     monkeypatch.setattr(push, "run_walk", fake({"fell": False, "time_to_fall": None}, 6.1))
     row = push.trial(400.0, "forward", 5.0, 0.2, 12.0, log=lambda *a: None)
     assert row["time_to_fall"] == 6.1 and row["reason"] == "the simulation diverged at step 7295"
+
+
+def test_fragility_moves_one_parameter_per_run_and_counts_the_walks(monkeypatch, tmp_path, capsys):
+    # Run k gets the parameter times (1 + k eps); a fall, a blow-up standing and a walk are
+    # told apart, and only the walks count.
+    frag = _load("bench_fragility", ROOT / "benchmarks" / "fragility.py")
+    from newtonjax._run import DivergenceError
+
+    seen = []
+    base = {"fell": False, "time_to_fall": None, "distance": 2.0, "steps": 8, "peak_joint_torque": 200.0}
+
+    def run_walk(seconds, params, **kw):
+        seen.append(params)
+        k = len(seen) - 1
+        if k == 1:
+            return None, None, base | {"fell": True, "time_to_fall": 3.25}
+        if k == 2:
+            e = DivergenceError("the simulation diverged at step 4162", step=4162, time=4.162)
+            e.metrics = base | {"distance": 1.35, "steps": 3}
+            raise e
+        return None, None, base
+
+    monkeypatch.setattr(frag, "run_walk", run_walk)
+    out = tmp_path / "f.json"
+    assert frag.main(["--runs", "4", "--eps", "1e-3", "--set", "launch_time=2.5", "--json", str(out)]) == 0
+    assert [p["time_in_air"] for p in seen] == [0.5 * (1 + k * 1e-3) for k in range(4)]
+    assert all(p["launch_time"] == 2.5 for p in seen)
+    res = json.loads(out.read_text())
+    assert res["walked"] == 2 and [r["k"] for r in res["runs"]] == [0, 1, 2, 3]
+    assert res["runs"][1]["fell"] and res["runs"][1]["time_to_fall"] == 3.25
+    assert res["runs"][2]["diverged"] and res["runs"][2]["diverged_at"] == 4.162 and not res["runs"][2]["fell"]
+    text = capsys.readouterr().out
+    assert "fell at 3.250 s" in text and "blew up standing at 4.162 s" in text and "2 of 4 runs walked" in text
+    with pytest.raises(SystemExit):
+        frag.main(["--set", "no_such_field=1", "--json", str(out)])
