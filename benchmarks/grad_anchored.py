@@ -34,7 +34,7 @@ import numpy as np  # noqa: E402
 import _common as common  # noqa: E402
 import newtonjax as nj  # noqa: E402
 import tuning  # noqa: E402
-from controllers.walking import WalkParams, walking_program  # noqa: E402
+from controllers.walking import hand_set_params, walking_program  # noqa: E402
 
 NAMES = ("time_in_air", "balance_kp", "step_length")
 TERMS = [tuning.Term("speed", target=0.1, scale=0.1), tuning.Term("torso_pitch", scale=0.05),
@@ -52,7 +52,7 @@ def main(argv=None) -> int:
         ap.error(f"--repeats must be at least 2, got {args.repeats}")
 
     prog = walking_program(nj.load_model("biped"))
-    space = tuning.ParamSpace(WalkParams(launch_time=args.launch_time), [tuning.Bounded(n) for n in NAMES])
+    space = tuning.ParamSpace(hand_set_params(launch_time=args.launch_time), [tuning.Bounded(n) for n in NAMES])
     n = int(round(args.seconds / 1e-3))
     plain, anchored, ckpt = (tuning.Objective(tuning.Scenario(prog, n, 1e-3, checkpoint=c), TERMS)
                              for c in (None, 1, 50))

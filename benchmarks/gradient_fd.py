@@ -32,7 +32,7 @@ import numpy as np  # noqa: E402
 
 import newtonjax as nj  # noqa: E402
 import tuning  # noqa: E402
-from controllers.walking import WalkParams, walking_program  # noqa: E402
+from controllers.walking import hand_set_params, walking_program  # noqa: E402
 
 NAMES = ("time_in_air", "balance_kp", "step_length")
 
@@ -45,7 +45,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     prog = walking_program(nj.load_model("biped"))
-    space = tuning.ParamSpace(WalkParams(launch_time=args.launch_time), [tuning.Bounded(n) for n in NAMES])
+    space = tuning.ParamSpace(hand_set_params(launch_time=args.launch_time), [tuning.Bounded(n) for n in NAMES])
     scenario = tuning.Scenario(prog, int(round(args.seconds / 1e-3)), 1e-3)
 
     def f(z):

@@ -38,7 +38,7 @@ import numpy as np  # noqa: E402
 import newtonjax as nj  # noqa: E402
 import tuning  # noqa: E402
 from _common import machine_info, write_json  # noqa: E402
-from controllers.walking import WalkParams, walking_program  # noqa: E402
+from controllers.walking import hand_set_params, walking_program  # noqa: E402
 
 MODE_LETTER = "OTSH"  # off, stick, slide, hold (newtonjax._contact)
 
@@ -55,7 +55,7 @@ def main(argv=None) -> int:
         ap.error(f"--points must be at least 3, got {args.points}")
 
     dt = 1e-3
-    base = WalkParams(launch_time=args.launch_time)
+    base = hand_set_params(launch_time=args.launch_time)
     prog = walking_program(nj.load_model("biped"))
     space = tuning.ParamSpace(base, [tuning.Bounded("time_in_air")])
     # Up to the first swing's strike (launch + time_in_air, a few steps' slack) and then `after`.

@@ -53,13 +53,18 @@ LEG_JOINTS = ("hip", "knee", "ankle", "toe")
 
 
 class WalkParams(eqx.Module):
-    """Every number of the walking algorithm (a pytree: differentiable, vmappable, tunable)."""
+    """Every number of the walking algorithm (a pytree: differentiable, vmappable, tunable).
 
-    time_in_air: float = 0.5  # swing duration (s)
+    `time_in_air` and `step_length` are the tuned gait's (`configs/tune_walk_time_in_air.toml`,
+    Nelder-Mead from a start that falls), with its 2.5 s `launch_time`: that gait walks in
+    every rerun whose parameters differ by rounding, where the hand-set 0.5 s, 0.25 m and
+    1.2 s walked in 3 of 8 (`benchmarks/fragility.py`; `hand_set_params` gives those)."""
+
+    time_in_air: float = 0.6445637206370702  # swing duration (s)
     double_support: float = 0.2  # least time in double support (s)
     max_double: float = 3.0  # longest double support before the next swing anyway (s)
-    launch_time: float = 1.2  # weight shift onto the first stance foot (s)
-    step_length: float = 0.25  # swing heel lands this far ahead of the stance heel (m)
+    launch_time: float = 2.5  # weight shift onto the first stance foot (s)
+    step_length: float = 0.26993473594863926  # swing heel lands this far ahead of the stance heel (m)
     edge_margin: float = 0.03  # a foothold on a tread starts this far past its edge (m)
     swing_height: float = 0.05  # lift of the heel path's middle (m)
     strike_speed: float = 0.05  # downward heel speed at the end of its path (m/s)
@@ -443,6 +448,17 @@ def _foot_length(model: Model) -> float:
     return float(max(x) - min(x))
 
 
+# The walk's defaults before they were the tuned gait's (every figure measured before
+# 2026-12-20's switch used them).
+HAND_SET = dict(time_in_air=0.5, launch_time=1.2, step_length=0.25)
+
+
+def hand_set_params(**overrides) -> "WalkParams":
+    """`WalkParams` with the hand-set `time_in_air` 0.5 s, `launch_time` 1.2 s and
+    `step_length` 0.25 m (the defaults until 2026-12-20), then `overrides`."""
+    return WalkParams(**(HAND_SET | overrides))
+
+
 def walking_program(model: Model):
     """`walking_controller(model).build()`."""
     return walking_controller(model).build()
@@ -456,6 +472,7 @@ class ClimbParams(WalkParams):
     of the rise in double support and the rest on the front leg."""
 
     time_in_air: float = 0.9
+    launch_time: float = 1.2
     step_length: float = 0.3
     swing_height: float = 0.06
     edge_margin: float = 0.012
@@ -480,7 +497,7 @@ def climbing_program(model: Model):
 
 
 def _route_walk():
-    return WalkParams(launch_time=2.0, torso_horizon=0.6)
+    return hand_set_params(launch_time=2.0, torso_horizon=0.6)
 
 
 def _route_climb():

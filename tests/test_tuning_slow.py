@@ -13,7 +13,7 @@ import pytest
 
 import newtonjax as nj
 import tuning
-from controllers.walking import WalkParams, walking_program
+from controllers.walking import hand_set_params, walking_program
 from test_tuning import SPACE2, Rosenbrock
 
 pytestmark = pytest.mark.slow
@@ -48,7 +48,7 @@ def test_gait_loss_gradient_forward_and_reverse_mode_agree_along_one_walk():
     # fixed by a 1e-12 regularisation, and rounds differently between programs by 1e-2 N.
     model = nj.load_model("biped")
     prog = walking_program(model)
-    space = tuning.ParamSpace(WalkParams(launch_time=2.5), [tuning.Bounded(n) for n in NAMES])
+    space = tuning.ParamSpace(hand_set_params(launch_time=2.5), [tuning.Bounded(n) for n in NAMES])
     n = 6000
     plain = tuning.Scenario(prog, n, 1e-3)
     anchored = tuning.Objective(tuning.Scenario(prog, n, 1e-3, checkpoint=1), KINEMATIC)
@@ -82,7 +82,7 @@ def test_gait_loss_gradient_forward_and_reverse_mode_agree_along_one_walk():
 def test_gait_loss_gradient_through_heel_strikes_matches_central_differences():
     model = nj.load_model("biped")
     prog = walking_program(model)
-    base = jax.tree.map(lambda x: jnp.asarray(x, float), WalkParams(launch_time=0.15, time_in_air=0.2,
+    base = jax.tree.map(lambda x: jnp.asarray(x, float), hand_set_params(launch_time=0.15, time_in_air=0.2,
                                                                      double_support=0.05))
     space = tuning.ParamSpace(base, [tuning.Bounded(n) for n in NAMES])
     terms = [tuning.Term("speed", target=0.3, scale=0.1), tuning.Term("torso_pitch", scale=0.05),
@@ -120,13 +120,13 @@ def test_gait_loss_gradient_through_heel_strikes_matches_central_differences():
 
 
 def test_biped_gait_is_an_attracting_limit_cycle():
-    # The stride map of the walk with its default parameters, from the third touch-down
+    # The stride map of the walk with its hand-set parameters, from the third touch-down
     # of the right foot (the first two are the start's): input and output sections are
     # the same kind of state (the end of the touch-down step), so the map can be iterated.
     from controllers.biped_run import setup
 
     _, program = setup()
-    params = jax.tree.map(lambda x: jnp.asarray(x, float), WalkParams())
+    params = jax.tree.map(lambda x: jnp.asarray(x, float), hand_set_params())
     smap = tuning.BipedStrideMap(program, params, 1e-3, side="right", n_max=6000, loop="while")
     tmpl, found = smap.find_template(3)
     assert found

@@ -2,6 +2,7 @@
 metrics on synthetic trajectories (issue 5)."""
 
 import json
+import pathlib
 
 import jax
 import jax.numpy as jnp
@@ -12,11 +13,12 @@ import newtonjax as nj
 from controllers.biped_run import (
     ParamsError,
     params_from_json,
+    params_to_dict,
     params_to_json,
     parse_push,
     run_walk,
 )
-from controllers.walking import WalkParams
+from controllers.walking import WalkParams, hand_set_params
 from newtonjax._step import Trajectory
 from newtonjax_cli import main
 from tuning import metrics as M
@@ -405,6 +407,19 @@ def test_a_walk_that_blows_up_stops_and_keeps_its_outputs(tmp_path):
         (out / name).unlink()
     with pytest.raises(nj.OutputExistsError, match="fault.npz"):
         run_walk(seconds=0.2, out=out, progress=False, animate=False, chunk=200)
+
+
+def test_walk_defaults_are_the_tuned_gait_and_the_hand_set_file_the_old_defaults():
+    # The shipped defaults are the committed tuned gait's, field for field (issue 6: ship the
+    # tuned parameters as the defaults only with the figures that justify it, README), and
+    # configs/walk_hand_set.json reproduces the defaults the older figures were measured with.
+    root = pathlib.Path(__file__).resolve().parent.parent / "configs"
+    assert params_to_dict(WalkParams()) == params_to_dict(params_from_json(root / "walk_tuned_time_in_air.json"))
+    hand = params_to_dict(params_from_json(root / "walk_hand_set.json"))
+    assert hand == params_to_dict(hand_set_params())
+    assert (hand["time_in_air"], hand["launch_time"], hand["step_length"]) == (0.5, 1.2, 0.25)
+    changed = {k for k, v in hand.items() if v != params_to_dict(WalkParams())[k]}
+    assert changed == {"time_in_air", "launch_time", "step_length"}
 
 
 # Issue 5's CI runs: a 6 s walk and a 3-step climb, checked with check-gait. The pipeline

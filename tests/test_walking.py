@@ -13,12 +13,12 @@ from newtonjax._kinematics import BodyState, kinematics
 
 @pytest.fixture(scope="module")
 def launch():
-    """3 s of the walk: the weight shift (HOLD on the unloaded points) and the first swing
-    (LIFT on the swing foot) and strike."""
+    """3.5 s of the walk: the 2.5 s weight shift (HOLD on the unloaded points) and the first
+    swing (LIFT on the swing foot) and strike."""
     model = nj.load_model("biped")
     prog = walking_program(model)
     p = WalkParams()
-    final, traj, machine = prog.rollout(prog.init_state(p), 3000, 1e-3, p)
+    final, traj, machine = prog.rollout(prog.init_state(p), 3500, 1e-3, p)
     return model, prog, traj, np.asarray(machine)[:, 0]
 
 

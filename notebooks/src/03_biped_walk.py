@@ -8,7 +8,7 @@
 #
 # The gait is statically balanced and slow (about 0.1 m/s): the COM is carried over the
 # stance foot, then over the landed foot before the next swing. The short version (CI)
-# walks 3 s, which covers the weight shift and the first step; `NEWTONJAX_NB_FULL=1`
+# walks 4 s, which covers the 2.5 s weight shift and the first step; `NEWTONJAX_NB_FULL=1`
 # walks 20 s, as `newtonjax walk` does.
 
 # %%
@@ -32,7 +32,7 @@ if get_ipython() is not None:  # importing newtonjax selects matplotlib's Agg ba
     get_ipython().run_line_magic("matplotlib", "inline")
 
 FULL = os.environ.get("NEWTONJAX_NB_FULL") == "1"
-SECONDS = 20.0 if FULL else 3.0
+SECONDS = 20.0 if FULL else 4.0
 OUT = pathlib.Path(tempfile.mkdtemp(prefix="newtonjax-nb03-"))
 print("full version" if FULL else "short version", f"({SECONDS:g} s of walking)")
 

@@ -14,7 +14,7 @@
 # Then a sweep of the metric over the time in air with its tangent lines.
 #
 # Short version (CI): a 1 s rollout (weight shift shortened to 0.4 s so the strike comes
-# early), a 3-point sweep. `NEWTONJAX_NB_FULL=1`: the default 1.2 s weight shift, a 2.5 s
+# early), a 3-point sweep. `NEWTONJAX_NB_FULL=1`: the hand-set 1.2 s weight shift, a 2.5 s
 # rollout and a 9-point sweep.
 
 # %%
@@ -29,7 +29,7 @@ import numpy as np
 from IPython import get_ipython
 
 import newtonjax as nj
-from controllers.walking import WalkParams, walking_program
+from controllers.walking import hand_set_params, walking_program
 from tuning import metrics as M
 
 nj.enable_compile_cache()  # compiled programs kept on disk: a rerun skips most of XLA's work
@@ -41,11 +41,13 @@ FULL = os.environ.get("NEWTONJAX_NB_FULL") == "1"
 model = nj.load_model("biped")
 program = walking_program(model)
 DT = 1e-3
+# The hand-set parameters (the walk's defaults until 2026-12-20): their 1.2 s weight shift
+# puts the first heel strike inside 2.5 s.
 if FULL:
-    BASE = WalkParams()
+    BASE = hand_set_params()
     N_STEPS, SWEEP = 2500, np.linspace(0.35, 0.65, 9)
 else:
-    BASE = WalkParams(launch_time=0.4, time_in_air=0.4)
+    BASE = hand_set_params(launch_time=0.4, time_in_air=0.4)
     N_STEPS, SWEEP = 1000, np.array([0.35, 0.4, 0.45])
 # Every field an array leaf: new values reuse the compiled function (no retrace).
 BASE = jax.tree.map(jnp.asarray, BASE)

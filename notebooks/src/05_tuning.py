@@ -252,8 +252,9 @@ assert failed["start"] and not failed["tuned"], failed
 # %% [markdown]
 # ## The walk's Floquet multipliers (full version only)
 #
-# With `NEWTONJAX_NB_FULL=1`: the default walk's Floquet multipliers by `newtonjax
-# stability` (the stride map between touch-downs of the right foot, its Jacobian by forward
+# With `NEWTONJAX_NB_FULL=1`: the hand-set walk's Floquet multipliers by `newtonjax
+# stability` (`configs/walk_hand_set.json`: the walk's defaults until they became the tuned
+# gait's; the stride map between touch-downs of the right foot, its Jacobian by forward
 # mode on the tangent space that keeps the joints and the standing feet; about 3 minutes).
 # `--check` fails unless the verdict is stable: the multipliers inside the unit circle, and
 # the map itself agreeing (its central-difference quotients below 1, perturbed starts
@@ -263,7 +264,8 @@ assert failed["start"] and not failed["tuned"], failed
 
 # %%
 if FULL:
-    assert cli(["stability", "--check", "--out", str(OUT / "stability"), "--force"]) == 0
+    assert cli(["stability", "--check", "--params", str(ROOT / "configs" / "walk_hand_set.json"),
+                "--out", str(OUT / "stability"), "--force"]) == 0
     print(json.loads((OUT / "stability" / "stability.json").read_text())["verdict"])
     display(Image(filename=str(OUT / "stability" / "multipliers.png")))
 else:
