@@ -545,5 +545,5 @@ def route_program(model: Model):
     return route_controller(model).build()
 
 
-__all__ = ["ClimbParams", "RouteParams", "WalkParams", "climbing_program", "route_controller", "route_program",
-           "walking_controller", "walking_program"]
+__all__ = ["ClimbParams", "RouteParams", "WalkParams", "climbing_program", "hand_set_params", "route_controller",
+           "route_program", "walking_controller", "walking_program"]
