@@ -167,7 +167,10 @@ def test_fragility_moves_one_parameter_per_run_and_counts_the_walks(monkeypatch,
     monkeypatch.setattr(frag, "run_walk", run_walk)
     out = tmp_path / "f.json"
     assert frag.main(["--runs", "4", "--eps", "1e-3", "--set", "launch_time=2.5", "--json", str(out)]) == 0
-    assert [p["time_in_air"] for p in seen] == [0.5 * (1 + k * 1e-3) for k in range(4)]
+    from controllers.walking import WalkParams
+
+    t0 = WalkParams().time_in_air
+    assert [p["time_in_air"] for p in seen] == [t0 * (1 + k * 1e-3) for k in range(4)]
     assert all(p["launch_time"] == 2.5 for p in seen)
     res = json.loads(out.read_text())
     assert res["walked"] == 2 and [r["k"] for r in res["runs"]] == [0, 1, 2, 3]
