@@ -32,7 +32,8 @@ sys.path.insert(0, os.path.dirname(_here))
 sys.path.insert(1, _here)
 
 from _common import machine_info, write_json  # noqa: E402
-from controllers.biped_run import DivergenceError, params_from_json, params_to_dict, run_walk  # noqa: E402
+from controllers.biped_run import (DivergenceError, ParamsError, apply_overrides, params_from_json,  # noqa: E402
+                                 params_to_dict, run_walk)
 from controllers.walking import WalkParams  # noqa: E402
 
 
@@ -70,15 +71,20 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.runs < 2:
         ap.error("--runs must be at least 2")
-    base = params_to_dict(params_from_json(args.params) if args.params else WalkParams())
+    sets = {}
     for item in args.set:
         name, eq, value = item.partition("=")
-        if not eq or name not in base:
-            ap.error(f"--set {item!r}: expected NAME=VALUE with NAME a WalkParams field")
         try:
-            base[name] = float(value)
+            sets[name] = float(value) if eq else None
         except ValueError:
             ap.error(f"--set {item!r}: {value!r} is not a number")
+        if not eq:
+            ap.error(f"--set {item!r}: expected NAME=VALUE")
+    try:  # the walk command's own checks: the file, the field names, finite numbers
+        params = params_from_json(args.params) if args.params else WalkParams()
+        base = params_to_dict(apply_overrides(sets, params, source="--set"))
+    except ParamsError as e:
+        ap.error(str(e))
     if args.param not in base:
         ap.error(f"--param {args.param!r} is not a WalkParams field")
     runs = []
