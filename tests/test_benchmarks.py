@@ -180,3 +180,24 @@ def test_fragility_moves_one_parameter_per_run_and_counts_the_walks(monkeypatch,
     assert "fell at 3.250 s" in text and "blew up standing at 4.162 s" in text and "2 of 4 runs walked" in text
     with pytest.raises(SystemExit):
         frag.main(["--set", "no_such_field=1", "--json", str(out)])
+
+
+def test_threads_benchmark_runs_both_settings_and_compares_the_motion(tmp_path):
+    """`benchmarks/threads.py` end to end on the smallest scene: a child per setting, the
+    same motion in both (the thread count must not change a bit of it), a JSON of it all."""
+    import subprocess
+
+    out = tmp_path / "threads.json"
+    p = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "threads.py"), "--rounds", "1", "--repeats", "1",
+                        "--scenes", "tree9", "--json", str(out)], capture_output=True, text=True, cwd=ROOT)
+    assert p.returncode == 0, p.stderr[-2000:]
+    res = json.loads(out.read_text())
+    row = res["scenes"]["tree9"]
+    assert row["same_motion"] is True
+    assert set(res["rounds"]) == {"one thread", "all cores"}
+    assert all(len(v) == 1 and v[0]["tree9"]["us_per_step"] > 0 for v in res["rounds"].values())
+    assert row["all_over_one"]["median"] > 0
+    # A scene it does not know is a usage error that names the scenes it does.
+    bad = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "threads.py"), "--scenes", "nope"],
+                         capture_output=True, text=True, cwd=ROOT)
+    assert bad.returncode == 2 and "tree9" in bad.stderr
