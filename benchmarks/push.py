@@ -9,9 +9,10 @@ not (`--high`, checked; doubled until it fails). Survival need not be monotonic 
 force, and the gait is sensitive to rounding (README, "The biped"), so the result is a
 bracket `[survived, fell]` from these trials, not a guarantee for every smaller push.
 
-Pushes are static in the compiled step, so every trial compiles its own rollout (about
-30-45 s on 2 cores) before it runs. SIMBICON's bar, for comparison, is 350 N for 0.2 s
-on a lighter figure.
+A push's time, force and duration are inputs of the compiled rollout (the body is
+static), so the trials after the first pushed one load the same compiled chunk instead
+of compiling their own (about 30-45 s each on 2 cores). SIMBICON's bar, for comparison,
+is 350 N for 0.2 s on a lighter figure.
 
     .venv/bin/python benchmarks/push.py --direction forward [--time 5 --seconds 12 --iterations 5 --json FILE]
 """

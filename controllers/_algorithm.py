@@ -886,7 +886,8 @@ class Program:
         """One step: the machines at the step's start, the simulator step (machines again at a
         touch-down's isolated time), the events kept for the next step. Returns `(state, StepInfo)`.
 
-        `pushes`: deliberate disturbances, `(time, fx, fy, fz, duration, body)` tuples (static):
+        `pushes`: deliberate disturbances, `(time, fx, fy, fz, duration, body)` tuples (the
+        numbers may be arrays, inputs of a compiled rollout; the body is static):
         the force acts on the body's COM while `time <= t < time + duration`.
         """
         state = self.evaluate(state, params, released=state.control.released, fired=state.control.fired)

@@ -297,14 +297,25 @@ def traced_params(params):
 
 def _compiled_chunk(program, state, n, dt, params, pushes):
     """The compiled rollout of `n` steps, `fn(state, params)` (cached per program, size, dt,
-    the parameters' structure, pushes); pass `traced_params(params)`."""
-    key = (id(program), n, float(dt), jax.tree.structure(params), pushes)
+    the parameters' structure and the pushed bodies); pass `traced_params(params)`.
+
+    A push's time, force and duration are inputs of the compiled rollout, like the
+    parameters: one compile serves every push of the same count on the same bodies (a
+    bisection over the force, `benchmarks/push.py`), and the motion is the one their
+    values compiled in as constants gave, to the bit."""
+    bodies = tuple(p[5] for p in pushes)
+    key = (id(program), n, float(dt), jax.tree.structure(params), bodies)
+    values = jnp.asarray([p[:5] for p in pushes], float).reshape(len(pushes), 5)
     if key not in _COMPILED:
         while len(_COMPILED) >= MAX_COMPILED:  # a tuning loop must not pile them up
             _COMPILED.pop(next(iter(_COMPILED)))
-        fn = jax.jit(lambda s, p: program.rollout(s, n, dt, p, pushes))
-        _COMPILED[key] = (program, fn.lower(state, params).compile())  # keeps what the id names alive
-    return _COMPILED[key][-1]
+
+        def run(s, p, v):
+            return program.rollout(s, n, dt, p, tuple((*v[i], b) for i, b in enumerate(bodies)))
+
+        _COMPILED[key] = (program, jax.jit(run).lower(state, params, values).compile())  # keeps what the id names alive
+    compiled = _COMPILED[key][-1]
+    return lambda s, p: compiled(s, p, values)
 
 
 class _ProgressBar:

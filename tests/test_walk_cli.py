@@ -376,6 +376,16 @@ def test_push_is_recorded(tmp_path):
     f = data["external_force"][:, 0, 1]
     assert f.max() == 50.0 and np.count_nonzero(f) == 100
     np.testing.assert_allclose(data["pushes"], [[0.1, 0.0, 50.0, 0.0, 0.1]])
+    # A push's time, force and duration are inputs of the compiled rollout: another push on
+    # the same body runs on the same compiled chunk (a bisection over the force compiles once).
+    from controllers import biped_run
+    before = {k: v[-1] for k, v in biped_run._COMPILED.items()}
+    _, _, m2 = run_walk(seconds=0.3, out=tmp_path / "p2", progress=False, animate=False,
+                        pushes=[(0.15, -30.0, 0.0, 0.0, 0.05)])
+    assert {k: v[-1] for k, v in biped_run._COMPILED.items()} == before
+    f2 = np.load(tmp_path / "p2" / "trajectory.npz")["external_force"][:, 0]
+    assert f2[:, 0].min() == -30.0 and np.count_nonzero(f2) == 50 and m2["pushes"][0]["time"] == 0.15
+    assert not np.array_equal(np.load(tmp_path / "p2" / "trajectory.npz")["pos"], data["pos"])
 
 
 def test_a_walk_that_blows_up_stops_and_keeps_its_outputs(tmp_path):
