@@ -42,7 +42,10 @@ import time
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 # This folder's controllers.py would shadow the `controllers` package: the root first.
 _here = str(ROOT / "benchmarks")
-sys.path[:] = [str(ROOT)] + [p for p in sys.path if os.path.abspath(p or ".") not in (_here, str(ROOT))]
+sys.path[:] = [str(ROOT), _here] + [p for p in sys.path if os.path.abspath(p or ".") not in (_here, str(ROOT))]
+
+import _common as common  # noqa: E402  (after the root: it must not shadow the packages)
+
 SCENES = ("tree9", "biped", "controller", "walk")
 DT = 1e-3
 
@@ -97,12 +100,9 @@ def child(scenes: list[str], repeats: int) -> dict:
         t0 = time.perf_counter()
         res = jax.block_until_ready(call())
         first = time.perf_counter() - t0
-        runs = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            jax.block_until_ready(call())
-            runs.append(time.perf_counter() - t0)
-        out[name] = {"us_per_step": 1e6 * statistics.median(runs) / n, "first_call_s": first, "digest": _digest(res)}
+        timed = common.timed_call(call)
+        runs = common.summarize([timed() for _ in range(repeats)], n)
+        out[name] = {"us_per_step": 1e6 * runs["median_s"] / n, "first_call_s": first, "digest": _digest(res)}
     return out
 
 
@@ -172,11 +172,8 @@ def main(argv=None) -> int:
               f"| {all_['median_us']:.1f} [{all_['min_us']:.1f}, {all_['max_us']:.1f}] "
               f"| {rat['median']:.2f}x [{rat['min']:.2f}, {rat['max']:.2f}] | {'yes' if row['same_motion'] else 'NO'} |")
     if args.json:
-        from newtonjax._output import save_json
-        import jax
-        meta = {"date": time.strftime("%Y-%m-%d"), "cores": cores, "jax": jax.__version__,
-                "rounds": args.rounds, "repeats": args.repeats}
-        save_json(args.json, {"meta": meta, "scenes": table, "rounds": rounds}, force=True)
+        meta = common.machine_info() | {"rounds": args.rounds, "repeats": args.repeats}
+        common.write_json(args.json, {"meta": meta, "scenes": table, "rounds": rounds})
         print(f"wrote {args.json}")
     return 0 if all(same.values()) else 1
 
