@@ -478,3 +478,62 @@ def test_stride_map_projection_restores_the_constraints_of_the_reference():
         step = ref + h * B @ (c / np.linalg.norm(c))
         moved = np.linalg.norm(smap.project(step, ref) - step)
         assert 0 < moved < 10 * h * h, (h, moved)
+
+
+# --- a stability-margin term ----------------------------------------------------------------
+
+class CycleParams(eqx.Module):
+    a: jax.Array  # the limit cycle's attraction rate (A above)
+
+
+def _cycle_map(params):
+    """The section map of the limit cycle above with its rate read from the parameters."""
+    def field(x):
+        r2 = x[0] ** 2 + x[1] ** 2
+        return jnp.array([params.a * x[0] * (1 - r2) - x[1], params.a * x[1] * (1 - r2) + x[0]])
+
+    def step(x, args):
+        k1 = field(x)
+        k2 = field(x + DT / 2 * k1)
+        k3 = field(x + DT / 2 * k2)
+        k4 = field(x + DT * k3)
+        return x + DT / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return S.section_map(step, lambda x: x[1], n_max=800, min_steps=10)
+
+
+def test_stability_margin_is_one_minus_the_analytic_multiplier_and_differentiable():
+    # Started off the cycle (r = 1.3): the margin finds the fixed point itself.
+    margin = tuning.StabilityMargin(_cycle_map, jnp.array([1.3, 0.0]))
+    f = jax.jit(lambda a: margin(tuning.Rollout(None, None, None, None, CycleParams(a))))
+    a = 0.1
+    exact = math.exp(-4 * math.pi * a)
+    assert float(f(a)) == pytest.approx(1 - exact, rel=1e-4 * exact)
+    # d margin / da: AD against central differences of the same map, and against the
+    # analytic 4 pi exp(-4 pi a) up to the RK4 and section discretisation.
+    g = float(jax.jit(jax.grad(f))(a))
+    h = 1e-5
+    fd = (float(f(a + h)) - float(f(a - h))) / (2 * h)
+    assert g == pytest.approx(fd, rel=1e-6)
+    assert g == pytest.approx(4 * math.pi * exact, rel=1e-3)
+    # The smooth maximum is an upper bound within temperature * log(n).
+    J, _ = margin.multipliers_matrix(CycleParams(jnp.asarray(a)))
+    rho, soft = float(tuning.spectral_radius(J)), float(tuning.spectral_radius(J, temperature=0.01))
+    assert rho == pytest.approx(exact, rel=1e-4) and rho <= soft <= rho + 0.01 * math.log(2)
+    with pytest.raises(ValueError, match="temperature must be positive"):
+        tuning.StabilityMargin(_cycle_map, [1.0, 0.0], temperature=0.0)
+    with pytest.raises(ValueError, match="basis must be"):
+        tuning.StabilityMargin(_cycle_map, [1.0, 0.0], basis=np.eye(3))
+
+
+def test_tune_raises_a_stability_margin_to_its_target():
+    # An objective on the parameters alone (no scenario): the margin of the cycle at least
+    # 0.9, from a = 0.02 (margin 0.22). The exact answer: exp(-4 pi a) = 0.1, a = 0.1832.
+    margin = tuning.StabilityMargin(_cycle_map, jnp.array([1.3, 0.0]))
+    obj = tuning.Objective(None, [tuning.Term("margin", margin, target=0.9, scale=0.1, kind="min")])
+    space = tuning.ParamSpace(CycleParams(jnp.asarray(0.02)), [tuning.Bounded("a", 0.001, 0.5)])
+    res = tuning.tune(obj, space, solver="bfgs", max_steps=15, progress=False)
+    first = res.history[0]["metrics"]["margin"]
+    assert first == pytest.approx(1 - math.exp(-4 * math.pi * 0.02), rel=1e-3)
+    assert res.history[-1]["metrics"]["margin"] >= 0.9 - 1e-3, res.history[-1]
+    a = float(res.params.a)
+    assert a >= math.log(10) / (4 * math.pi) * (1 - 1e-2)

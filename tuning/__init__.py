@@ -30,6 +30,7 @@ from ._space import Bounded as Bounded
 from ._space import ParamSpace as ParamSpace
 from ._space import all_fields as all_fields
 from ._stability import BipedStrideMap as BipedStrideMap
+from ._stability import StabilityMargin as StabilityMargin
 from ._stability import fd_jacobian as fd_jacobian
 from ._stability import find_fixed_point as find_fixed_point
 from ._stability import floquet_multipliers as floquet_multipliers
@@ -37,6 +38,7 @@ from ._stability import jacobian as jacobian
 from ._stability import multipliers as multipliers
 from ._stability import periodicity_residual as periodicity_residual
 from ._stability import section_map as section_map
+from ._stability import spectral_radius as spectral_radius
 from ._stability import tangent_jacobian as tangent_jacobian
 from ._stability import touchdown_sections as touchdown_sections
 from ._tune import SOLVERS as SOLVERS

@@ -155,14 +155,16 @@ class Term(eqx.Module):
 
 
 class Objective(eqx.Module):
-    """A gait objective over one `Scenario`.
+    """A gait objective over one `Scenario` (or `None`: terms on the parameters alone,
+    e.g. a `StabilityMargin` of a map built from them; their metrics get a `Rollout` that
+    holds only `params`).
 
     `loss(params, args)` returns `(loss, aux)` with `aux = {"loss", "metrics": {term name:
     metric value}}`; `residuals(params, args)` returns `(r, aux)`. `params` is the parameter
     module (see `ParamSpace` for the unconstrained vector form); `args` is unused (the
     scenario and the terms are part of the objective)."""
 
-    scenario: Scenario
+    scenario: Scenario | None
     terms: tuple[Term, ...] = eqx.field(static=True)
 
     def __init__(self, scenario: Scenario, terms: Sequence[Term]):
@@ -174,13 +176,18 @@ class Objective(eqx.Module):
         self.scenario, self.terms = scenario, tuple(terms)
 
     def with_steps(self, n_steps: int) -> Objective:
-        """The same objective over another horizon."""
+        """The same objective over another horizon (itself when it has no scenario)."""
+        if self.scenario is None:
+            return self
         return Objective(self.scenario.with_steps(n_steps), self.terms)
 
     def evaluate(self, params, anchors=None) -> tuple[jax.Array, dict]:
         """`(residual vector, metric values)` of one rollout with `params` (`anchors`: as
         for `Scenario.run`)."""
-        r = self.scenario.run(params, anchors=anchors)
+        if self.scenario is None:
+            r = Rollout(None, None, None, None, params)
+        else:
+            r = self.scenario.run(params, anchors=anchors)
         values = {t.name: t.metric(r) for t in self.terms}
         res = jnp.stack([math.sqrt(t.weight) * t.residual(values[t.name]) for t in self.terms])
         return res, values

@@ -134,9 +134,81 @@ def find_fixed_point(P, x0, args=None, *, rtol: float = 1e-8, atol: float = 1e-8
 
     **Returns:** `(x, result, residual)`: `result` an `optimistix.RESULTS` (check it;
     `throw=False`), `residual` the periodicity residual at `x`."""
-    sol = optx.root_find(lambda y, a: P(y, a)[0] - y, optx.Newton(rtol=rtol, atol=atol), jnp.asarray(x0), args,
-                         max_steps=max_steps, throw=False)
+    sol = _root_find(P, x0, args, rtol, atol, max_steps)
     return sol.value, sol.result, periodicity_residual(P, sol.value, args)
+
+
+def _root_find(P, x0, args, rtol, atol, max_steps):
+    return optx.root_find(lambda y, a: P(y, a)[0] - y, optx.Newton(rtol=rtol, atol=atol), jnp.asarray(x0), args,
+                          max_steps=max_steps, throw=False)
+
+
+def spectral_radius(J, temperature: float | None = None):
+    """The largest |eigenvalue| of `J`, traceable and differentiable (`jnp.linalg.eigvals`;
+    forward and reverse mode). With `temperature`, a smooth maximum instead,
+    `temperature * logsumexp(|mu| / temperature)`: it is never below the plain one and
+    exceeds it by at most `temperature * log(n)`, and its gradient shares out between
+    multipliers of nearly equal size, where the plain maximum's jumps from one to the other."""
+    mags = jnp.abs(jnp.linalg.eigvals(jnp.asarray(J)))
+    if temperature is None:
+        return jnp.max(mags)
+    if not temperature > 0:
+        raise ValueError(f"temperature must be positive (or None), got {temperature!r}")
+    return temperature * jax.nn.logsumexp(mags / temperature)
+
+
+class StabilityMargin:
+    """A stability-margin metric for an `Objective` term: `1 - spectral_radius(dP/dx)` at
+    the fixed point of the section map of the parameters being scored (positive: stable).
+
+    - `make_map(params) -> P(x, args) -> (x_next, aux)`: the section map for one parameter
+      set (e.g. `section_map` over a flow that reads the parameters).
+    - `x0`: where `find_fixed_point` starts; with `fixed_point=False` the Jacobian is taken
+      at `x0` as given (a section state known to be on the cycle).
+    - `basis`: as for `floquet_multipliers` (the invariant directions only).
+    - `temperature`: as for `spectral_radius`.
+
+    A call takes the `Rollout` an `Objective` passes to its metrics and reads only its
+    `params`, so it also serves an `Objective` without a scenario. The margin is
+    differentiable in the parameters through the map, the fixed point (optimistix's
+    implicit function theorem) and the eigenvalues, so gradient solvers can tune it.
+
+    The cost is one section map per tangent direction (forward mode), and a gradient
+    differentiates that again. On the biped's stride map (20 tangent directions of a 5 s
+    stride) that is a minute or more per evaluation here, and its AD multipliers follow one
+    sequence of contact decisions. They called the default gait strongly attracting
+    (spectral radius 0.0025) where its central differences and return map say it is not
+    shown stable (README, "Tuning"), so on the biped this term is only as good as the map's
+    smoothness."""
+
+    def __init__(self, make_map, x0, *, basis=None, fixed_point: bool = True, temperature: float | None = None,
+                 rtol: float = 1e-10, atol: float = 1e-10, max_steps: int = 20):
+        if not callable(make_map):
+            raise TypeError(f"make_map must be a function of the parameters returning a map, got {make_map!r}")
+        if temperature is not None and not temperature > 0:
+            raise ValueError(f"temperature must be positive (or None), got {temperature!r}")
+        self.make_map, self.x0 = make_map, np.asarray(x0, float)
+        self.basis = None if basis is None else np.asarray(basis, float)
+        if self.basis is not None and (self.basis.ndim != 2 or self.basis.shape[0] != self.x0.size):
+            raise ValueError(f"basis must be ({self.x0.size}, d) for a state of size {self.x0.size}, "
+                             f"got shape {self.basis.shape}")
+        self.fixed_point, self.temperature = bool(fixed_point), temperature
+        self.rtol, self.atol, self.max_steps = rtol, atol, int(max_steps)
+
+    def multipliers_matrix(self, params):
+        """`(J, x)`: the map's Jacobian (reduced to `basis` if given) and the point it is taken at."""
+        P = self.make_map(params)
+        x = jnp.asarray(self.x0)
+        if self.fixed_point:
+            x = _root_find(P, x, None, self.rtol, self.atol, self.max_steps).value
+        if self.basis is None:
+            return jacobian(P, x), x
+        B = jnp.asarray(self.basis)
+        return B.T @ tangent_jacobian(P, x, B), x
+
+    def __call__(self, r):
+        J, _ = self.multipliers_matrix(r.params)
+        return 1.0 - spectral_radius(J, self.temperature)
 
 
 # --- the biped ------------------------------------------------------------------------------

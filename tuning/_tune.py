@@ -155,7 +155,7 @@ def tune(objective: Objective, space: ParamSpace, params0=None, *, solver: str =
     if autodiff not in ("bwd", "fwd"):
         raise ValueError(f"autodiff must be 'bwd' or 'fwd', not {autodiff!r}")
     if stages is None:
-        stages = (Stage(objective.scenario.n_steps, max_steps),)
+        stages = (Stage(1 if objective.scenario is None else objective.scenario.n_steps, max_steps),)
     stages = tuple(stages)
     if not stages:
         raise ValueError("stages: give at least one")
@@ -277,7 +277,7 @@ def _nm_consistent(state):
 def _run_stage(obj, space, z, solver_name, stage, s_index, iteration, rtol, atol, autodiff, report, history,
                history_path, max_rejections, t_start, simplex=None):
     """One horizon stage. Returns `(z, next iteration, evaluations, reason, best entry)`."""
-    horizon = obj.scenario.seconds
+    horizon = 0.0 if obj.scenario is None else obj.scenario.seconds
     evals = 0
     best = None
     counter = {"it": iteration}
