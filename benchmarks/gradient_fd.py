@@ -1,22 +1,29 @@
 """Forward-mode AD against central differences through the walking rollout (issue 6).
 
-The pelvis's final x after `--seconds` of the default walk (with `--launch-time`), its
-derivative with respect to `time_in_air`, `balance_kp` and `step_length` (in the
-unconstrained coordinates of `tuning.ParamSpace`) by `jax.jvp`, then central differences
-at h = 1e-3 ... 1e-6, each with the number of touch-down slot events of its +h and -h
-rollouts. Where those counts differ, the two rollouts took different contact decisions and
-the quotient measures a jump, not a slope.
+The loss of `tests/test_tuning_slow.py`'s gait-gradient tests (speed against 0.1 m/s, RMS
+torso pitch, the soft fall penalty) over `--seconds` of the walk with the default (tuned)
+parameters, or `--params FILE.json`. Its derivative with respect to each of `--names` (in
+the unconstrained coordinates of `tuning.ParamSpace`, unbounded here, so each in its own
+units) by anchored forward mode (`Scenario.anchors`: the derivatives of the plain run's
+motion), then central differences of the plain loss at each `--steps` h. Each quotient is
+printed with how many entries of the contact modes and machine states its +h and -h
+rollouts differ in: where they differ, the two took other decisions somewhere, and a
+quotient across a consequential one measures its jump, not the slope.
 
-    .venv/bin/python benchmarks/gradient_fd.py [--launch-time 2.5] [--seconds 5]
+    .venv/bin/python benchmarks/gradient_fd.py [--seconds 8.5] [--names time_in_air,step_length]
+        [--steps 1e-3,3e-4,1e-4,1e-5,1e-6] [--params FILE.json] [--json FILE]
 
-Measured 2026-12-20 (launch 2.5 s, 5 s; README, "Not done yet" in "Tuning"): AD -0.083,
-0.0133, 1.018; the quotients of `step_length` agree to 0.5-1% at h = 1e-4 and 1e-5, those of
-`time_in_air` never, and the touch-down counts differ even at h = 1e-6.
+Measured 2026-12-21 (default parameters, 8.5 s, heel strikes at 3.15, 5.67 and 8.18 s; README,
+"Tuning"): at h = 1e-5 the quotients of time_in_air, step_length and support_x agree with AD
+to 0.37%, 0.26% and 0.42%, at h = 1e-6 to 2.5%, 2.4% and 0.64%, at 1e-4 and above not; the
++h and -h rollouts differ in 10-45 decision entries even at 1e-6. About 7 min for 7 names
+and two step sizes here.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import time
@@ -25,51 +32,79 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 _here = os.path.dirname(os.path.abspath(__file__))
 sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _here]  # benchmarks/controllers.py
 sys.path.insert(0, os.path.dirname(_here))
+sys.path.insert(1, _here)
 
+import _common as common  # noqa: E402
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import newtonjax as nj  # noqa: E402
 import tuning  # noqa: E402
-from controllers.walking import hand_set_params, walking_program  # noqa: E402
+from controllers.biped_run import params_from_json  # noqa: E402
+from controllers.walking import WalkParams, walking_program  # noqa: E402
 
-NAMES = ("time_in_air", "balance_kp", "step_length")
+NAMES = "time_in_air,step_length,support_x,balance_kp,balance_kv,torso_pitch,w_balance"
+TERMS = [tuning.Term("speed", target=0.1, scale=0.1), tuning.Term("torso_pitch", scale=0.05),
+         tuning.Term("fall", kind="max", scale=0.1)]
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--launch-time", type=float, default=2.5)
-    ap.add_argument("--seconds", type=float, default=5.0)
-    ap.add_argument("--steps", default="1e-3,1e-4,1e-5,1e-6", help="difference steps h, comma-separated")
+    ap.add_argument("--seconds", type=float, default=8.5)
+    ap.add_argument("--names", default=NAMES, help=f"parameters, comma-separated (default {NAMES})")
+    ap.add_argument("--steps", default="1e-3,3e-4,1e-4,1e-5,1e-6", help="difference steps h, comma-separated")
+    ap.add_argument("--params", help="a params JSON (default: the walk's defaults)")
+    ap.add_argument("--json", help="also write the figures here")
     args = ap.parse_args(argv)
+    names = [n for n in args.names.split(",") if n]
+    steps = [float(s) for s in args.steps.split(",") if s]
 
-    prog = walking_program(nj.load_model("biped"))
-    space = tuning.ParamSpace(hand_set_params(launch_time=args.launch_time), [tuning.Bounded(n) for n in NAMES])
-    scenario = tuning.Scenario(prog, int(round(args.seconds / 1e-3)), 1e-3)
+    nj.enable_compile_cache()
+    model = nj.load_model("biped")
+    prog = walking_program(model)
+    base = jax.tree.map(lambda v: jnp.asarray(v, float), WalkParams() if args.params is None else params_from_json(args.params))
+    space = tuning.ParamSpace(base, [tuning.Bounded(n) for n in names])
+    n = int(round(args.seconds / 1e-3))
+    plain = tuning.Scenario(prog, n, 1e-3)
+    anchored = tuning.Objective(tuning.Scenario(prog, n, 1e-3, checkpoint=1), TERMS)
+    z0 = space.unconstrained(space.base)
 
-    def f(z):
-        traj = scenario.run(space.params(z)).traj
-        return jnp.stack([traj.pos[-1, 0, 0], jnp.sum(traj.touchdown).astype(float)])
+    def loss_and_decisions(z):  # the test's function, so its rounding is the test's
+        r = plain.run(space.params(z))
+        res = jnp.stack([math.sqrt(t.weight) * t.residual(t.metric(r)) for t in TERMS])
+        return jnp.sum(res * res), r.traj, r.machine
 
-    z0 = space.unconstrained(space.base)  # the base with every leaf a float64 array
-    E = jnp.eye(len(NAMES))
     t0 = time.perf_counter()
-    values, J = jax.jit(jax.vmap(lambda v, z: jax.jvp(f, (z,), (v,)), in_axes=(0, None)))(E, z0)
-    x_end, events = float(values[0, 0]), int(values[0, 1])
-    ad = np.asarray(J)[:, 0]
-    print(f"launch {args.launch_time} s, {args.seconds} s: pelvis x {x_end:.9f} m, {events} touch-down slot events "
-          f"({time.perf_counter() - t0:.0f} s)")
-    print("AD  " + "  ".join(f"{n} {d:+.5e}" for n, d in zip(NAMES, ad)))
-    fj = jax.jit(f)
-    for h in (float(s) for s in args.steps.split(",")):
-        parts = []
-        for i, name in enumerate(NAMES):
-            vp, vm = np.asarray(fj(z0 + h * E[i])), np.asarray(fj(z0 - h * E[i]))
-            fd = (vp[0] - vm[0]) / (2 * h)
+    f = jax.jit(loss_and_decisions)
+    value, traj, _ = f(z0)
+    strikes = [round(t, 3) for _, t, _ in tuning.metrics.heel_strikes(model, traj)]
+    A = jax.jit(lambda z: anchored.scenario.anchors(space.params(z)))(z0)
+
+    def loss(z, A):
+        res = anchored.evaluate(space.params(z), anchors=A)[0]
+        return jnp.sum(res * res)
+
+    E = jnp.eye(len(names))
+    _, J = jax.jit(jax.vmap(lambda e, z, A: jax.jvp(lambda y: loss(y, A), (z,), (e,)), in_axes=(0, None, None)))(E, z0, A)
+    ad = np.asarray(J)
+    print(f"{args.seconds} s, heel strikes at {strikes} s: loss {float(value):.12g} ({time.perf_counter() - t0:.0f} s)")
+    print("AD  " + "  ".join(f"{nm} {d:+.5e}" for nm, d in zip(names, ad)), flush=True)
+    rows = {nm: {"ad": float(d), "fd": {}} for nm, d in zip(names, ad)}
+    for h in steps:
+        for i, nm in enumerate(names):
+            vp, tp, mp = f(z0 + h * E[i])
+            vm, tm, mm = f(z0 - h * E[i])
+            fd = (float(vp) - float(vm)) / (2 * h)
             rel = abs(fd - ad[i]) / max(abs(ad[i]), 1e-300)
-            parts.append(f"{name} {fd:+.5e} (rel. {rel:.1e}; events {vp[1]:.0f}/{vm[1]:.0f})")
-        print(f"h {h:g}: " + "  ".join(parts))
+            differ = int(jnp.sum(tp.contact_mode != tm.contact_mode)) + int(jnp.sum(mp != mm))
+            rows[nm]["fd"][f"{h:g}"] = {"quotient": fd, "rel_error": rel, "decisions_differ": differ}
+            print(f"h {h:g}  {nm}: {fd:+.5e}  (rel. {rel:.2e}; +h/-h decisions differ in {differ} entries)", flush=True)
+    if args.json:
+        meta = common.machine_info() | {"seconds": args.seconds, "params": args.params, "heel_strikes": strikes,
+                                        "loss": float(value)}
+        common.write_json(args.json, {"meta": meta, "names": rows})
+        print(f"wrote {args.json}")
     return 0
 
 

@@ -107,7 +107,10 @@ def evaluate(x, v):
 # (a body's speed) x dt ~ 1e-4 m. A finite difference across a jump is off by the jump
 # over `h`; AD differentiates the smooth piece the rollout is on (the isolated impact
 # times included, but not the step-quantised decisions). The sweep below compares the
-# tangents with the metric at a coarser scale.
+# tangents with the metric at a coarser scale. The README ("Tuning", "AD against central
+# differences through heel strikes") tabulates the same comparison over three heel strikes
+# of the default gait: at h = 1e-5 the quotients of three parameters agree with AD to
+# 0.26-0.42%, and at the other steps they scatter.
 
 # %%
 STEPS_H = (1e-3, 1e-4, 1e-5, 1e-6) if FULL else (1e-3, 1e-5)
