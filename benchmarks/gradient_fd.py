@@ -23,7 +23,6 @@ and two step sizes here.
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import sys
 import time
@@ -66,13 +65,13 @@ def main(argv=None) -> int:
     base = jax.tree.map(lambda v: jnp.asarray(v, float), WalkParams() if args.params is None else params_from_json(args.params))
     space = tuning.ParamSpace(base, [tuning.Bounded(n) for n in names])
     n = int(round(args.seconds / 1e-3))
-    plain = tuning.Scenario(prog, n, 1e-3)
+    plain = tuning.Objective(tuning.Scenario(prog, n, 1e-3), TERMS)
     anchored = tuning.Objective(tuning.Scenario(prog, n, 1e-3, checkpoint=1), TERMS)
     z0 = space.unconstrained(space.base)
 
     def loss_and_decisions(z):  # the test's function, so its rounding is the test's
-        r = plain.run(space.params(z))
-        res = jnp.stack([math.sqrt(t.weight) * t.residual(t.metric(r)) for t in TERMS])
+        r = plain.scenario.run(space.params(z))
+        res = plain.score(r)[0]
         return jnp.sum(res * res), r.traj, r.machine
 
     t0 = time.perf_counter()

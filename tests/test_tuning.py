@@ -377,16 +377,16 @@ A = 0.1  # r' = A r (1 - r^2), theta' = 1: the unit circle attracts with multipl
 DT = 0.01
 
 
-def _field(x):
+def _field(x, a=A):
     r2 = x[0] ** 2 + x[1] ** 2
-    return jnp.array([A * x[0] * (1 - r2) - x[1], A * x[1] * (1 - r2) + x[0]])
+    return jnp.array([a * x[0] * (1 - r2) - x[1], a * x[1] * (1 - r2) + x[0]])
 
 
-def _rk4(x, args):
-    k1 = _field(x)
-    k2 = _field(x + DT / 2 * k1)
-    k3 = _field(x + DT / 2 * k2)
-    k4 = _field(x + DT * k3)
+def _rk4(x, args, a=A):
+    k1 = _field(x, a)
+    k2 = _field(x + DT / 2 * k1, a)
+    k3 = _field(x + DT / 2 * k2, a)
+    k4 = _field(x + DT * k3, a)
     return x + DT / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
@@ -488,17 +488,7 @@ class CycleParams(eqx.Module):
 
 def _cycle_map(params):
     """The section map of the limit cycle above with its rate read from the parameters."""
-    def field(x):
-        r2 = x[0] ** 2 + x[1] ** 2
-        return jnp.array([params.a * x[0] * (1 - r2) - x[1], params.a * x[1] * (1 - r2) + x[0]])
-
-    def step(x, args):
-        k1 = field(x)
-        k2 = field(x + DT / 2 * k1)
-        k3 = field(x + DT / 2 * k2)
-        k4 = field(x + DT * k3)
-        return x + DT / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return S.section_map(step, lambda x: x[1], n_max=800, min_steps=10)
+    return S.section_map(lambda x, args: _rk4(x, args, params.a), lambda x: x[1], n_max=800, min_steps=10)
 
 
 def test_stability_margin_is_one_minus_the_analytic_multiplier_and_differentiable():

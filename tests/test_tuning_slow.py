@@ -4,8 +4,6 @@ jaxopt's L-BFGS-B (its compile alone takes most of a minute here).
 The biped test compiles three rollouts of the walking program (forward-mode, reverse-mode
 with checkpoints, and the plain one): several minutes on a loaded 2-core CPU."""
 
-import math
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -87,13 +85,13 @@ def test_gait_loss_gradient_through_heel_strikes_matches_central_differences():
     space = tuning.ParamSpace(jax.tree.map(lambda v: jnp.asarray(v, float), WalkParams()),
                               [tuning.Bounded(n) for n in names])
     n = 8500
-    plain = tuning.Scenario(prog, n, 1e-3)
+    plain = tuning.Objective(tuning.Scenario(prog, n, 1e-3), KINEMATIC)
     anchored = tuning.Objective(tuning.Scenario(prog, n, 1e-3, checkpoint=1), KINEMATIC)
     z0 = space.unconstrained(space.base)
 
     def loss_and_decisions(z):
-        r = plain.run(space.params(z))
-        res = jnp.stack([math.sqrt(t.weight) * t.residual(t.metric(r)) for t in KINEMATIC])
+        r = plain.scenario.run(space.params(z))
+        res = plain.score(r)[0]
         return jnp.sum(res * res), r.traj, r.machine
 
     f = jax.jit(loss_and_decisions)

@@ -167,7 +167,7 @@ class Objective(eqx.Module):
     scenario: Scenario | None
     terms: tuple[Term, ...] = eqx.field(static=True)
 
-    def __init__(self, scenario: Scenario, terms: Sequence[Term]):
+    def __init__(self, scenario: Scenario | None, terms: Sequence[Term]):
         if not terms:
             raise ValueError("an objective needs at least one term")
         names = [t.name for t in terms]
@@ -188,6 +188,11 @@ class Objective(eqx.Module):
             r = Rollout(None, None, None, None, params)
         else:
             r = self.scenario.run(params, anchors=anchors)
+        return self.score(r)
+
+    def score(self, r: Rollout) -> tuple[jax.Array, dict]:
+        """`(residual vector, metric values)` of a rollout already run (e.g. one whose
+        trajectory is wanted as well)."""
         values = {t.name: t.metric(r) for t in self.terms}
         res = jnp.stack([math.sqrt(t.weight) * t.residual(values[t.name]) for t in self.terms])
         return res, values

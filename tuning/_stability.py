@@ -122,11 +122,16 @@ def floquet_multipliers(P, x, args=None, mode: str = "fwd", basis=None):
     an orthonormal `basis` (n, d) of the invariant directions (e.g. the constraint
     manifold's tangent space, `BipedStrideMap.tangent_basis`), of `basis.T @ dP/dx @ basis`
     (d tangents only). Returns `(multipliers, J)`."""
-    if basis is None:
-        J = jacobian(P, x, args, mode)
-    else:
-        J = jnp.asarray(basis).T @ tangent_jacobian(P, x, basis, args, mode)
+    J = reduced_jacobian(P, x, args, mode, basis)
     return multipliers(J), np.asarray(J)
+
+
+def reduced_jacobian(P, x, args=None, mode: str = "fwd", basis=None):
+    """`dP/dx` at `x`, or `basis.T @ dP/dx @ basis` for a `basis` (n, d): the matrix whose
+    eigenvalues are the multipliers (traceable; `floquet_multipliers` takes them)."""
+    if basis is None:
+        return jacobian(P, x, args, mode)
+    return jnp.asarray(basis).T @ tangent_jacobian(P, x, basis, args, mode)
 
 
 def find_fixed_point(P, x0, args=None, *, rtol: float = 1e-8, atol: float = 1e-8, max_steps: int = 20):
@@ -149,12 +154,16 @@ def spectral_radius(J, temperature: float | None = None):
     `temperature * logsumexp(|mu| / temperature)`: it is never below the plain one and
     exceeds it by at most `temperature * log(n)`, and its gradient shares out between
     multipliers of nearly equal size, where the plain maximum's jumps from one to the other."""
+    _check_temperature(temperature)
     mags = jnp.abs(jnp.linalg.eigvals(jnp.asarray(J)))
     if temperature is None:
         return jnp.max(mags)
-    if not temperature > 0:
-        raise ValueError(f"temperature must be positive (or None), got {temperature!r}")
     return temperature * jax.nn.logsumexp(mags / temperature)
+
+
+def _check_temperature(temperature):
+    if temperature is not None and not temperature > 0:
+        raise ValueError(f"temperature must be positive (or None), got {temperature!r}")
 
 
 class StabilityMargin:
@@ -185,8 +194,7 @@ class StabilityMargin:
                  rtol: float = 1e-10, atol: float = 1e-10, max_steps: int = 20):
         if not callable(make_map):
             raise TypeError(f"make_map must be a function of the parameters returning a map, got {make_map!r}")
-        if temperature is not None and not temperature > 0:
-            raise ValueError(f"temperature must be positive (or None), got {temperature!r}")
+        _check_temperature(temperature)
         self.make_map, self.x0 = make_map, np.asarray(x0, float)
         self.basis = None if basis is None else np.asarray(basis, float)
         if self.basis is not None and (self.basis.ndim != 2 or self.basis.shape[0] != self.x0.size):
@@ -201,10 +209,7 @@ class StabilityMargin:
         x = jnp.asarray(self.x0)
         if self.fixed_point:
             x = _root_find(P, x, None, self.rtol, self.atol, self.max_steps).value
-        if self.basis is None:
-            return jacobian(P, x), x
-        B = jnp.asarray(self.basis)
-        return B.T @ tangent_jacobian(P, x, B), x
+        return reduced_jacobian(P, x, basis=self.basis), x
 
     def __call__(self, r):
         J, _ = self.multipliers_matrix(r.params)
