@@ -1,6 +1,6 @@
 """Forward-mode AD against central differences through the walking rollout (issue 6).
 
-The loss of `tests/test_tuning_slow.py`'s gait-gradient tests (speed against 0.1 m/s, RMS
+The loss of `tests/test_tuning_slow.py`'s gait-gradient test (speed against 0.1 m/s, RMS
 torso pitch, the soft fall penalty) over `--seconds` of the walk with the default (tuned)
 parameters, or `--params FILE.json`. Its derivative with respect to each of `--names` (in
 the unconstrained coordinates of `tuning.ParamSpace`, unbounded here, so each in its own

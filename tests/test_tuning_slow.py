@@ -1,8 +1,9 @@
 """Slow tuning tests (`-m slow`): the biped's gait-loss gradient through heel strikes, and
 jaxopt's L-BFGS-B (its compile alone takes most of a minute here).
 
-The biped test compiles three rollouts of the walking program (forward-mode, reverse-mode
-with checkpoints, and the plain one): several minutes on a loaded 2-core CPU."""
+The gradient test compiles four rollouts of the walking program (the plain one, its
+anchors, forward mode and checkpointed reverse mode): several minutes on a loaded 2-core
+CPU."""
 
 import jax
 import jax.numpy as jnp
@@ -27,50 +28,11 @@ def test_lbfgsb_lowers_the_loss_and_keeps_its_box():
 
 # --- the biped -----------------------------------------------------------------------------
 
-N_STEPS = 1000  # 1 s: launch 0.15 s, swings of 0.2 s: several heel strikes
-NAMES = ("time_in_air", "balance_kp", "step_length")
-
-
 KINEMATIC = [tuning.Term("speed", target=0.1, scale=0.1), tuning.Term("torso_pitch", scale=0.05),
              tuning.Term("fall", kind="max", scale=0.1)]
 
 
-def test_gait_loss_gradient_forward_and_reverse_mode_agree_along_one_walk():
-    # The walk launched at 2.5 s, over 6 s: its first heel strike at 3.0 s, and one more. A
-    # gradient compiled for differentiation rounds differently from the forward run, and
-    # past a strike the walk takes another way (over 5 s, value_and_grad once returned a
-    # loss of 0.187 against the forward's 0.0131). Anchored (`Scenario.anchors`), every
-    # step restarts from the forward run's state, so value and derivatives, in both modes,
-    # belong to the forward's walk. The loss reads the motion only (speed, pitch, fall):
-    # the joint torques' share of the ground's internal force between the two feet is
-    # fixed by a 1e-12 regularisation, and rounds differently between programs by 1e-2 N.
-    model = nj.load_model("biped")
-    prog = walking_program(model)
-    space = tuning.ParamSpace(hand_set_params(launch_time=2.5), [tuning.Bounded(n) for n in NAMES])
-    n = 6000
-    plain = tuning.Scenario(prog, n, 1e-3)
-    anchored = tuning.Objective(tuning.Scenario(prog, n, 1e-3, checkpoint=1), KINEMATIC)
-
-    def loss(z, A):
-        res = anchored.evaluate(space.params(z), anchors=A)[0]
-        return jnp.sum(res * res)
-
-    z0 = space.unconstrained(space.base)
-    traj = jax.jit(lambda z: plain.run(space.params(z)).traj)(z0)
-    strikes = tuning.metrics.heel_strikes(model, traj)
-    assert len(strikes) >= 2, strikes
-    value = float(jax.jit(lambda z: tuning.Objective(plain, KINEMATIC).loss(space.params(z))[0])(z0))
-    A = jax.jit(lambda z: anchored.scenario.anchors(space.params(z)))(z0)
-    v, jr = jax.jit(jax.value_and_grad(loss))(z0, A)
-    assert abs(float(v) - value) <= 1e-9 * abs(value), (float(v), value)
-    E = jnp.eye(3)
-    _, jf = jax.jit(jax.vmap(lambda e, z, A: jax.jvp(lambda y: loss(y, A), (z,), (e,)), in_axes=(0, None, None)))(E, z0, A)
-    print("loss", value, "reverse", np.asarray(jr), "forward", np.asarray(jf))
-    assert np.all(np.abs(np.asarray(jf)) > 1e-3)  # each parameter moves the loss
-    np.testing.assert_allclose(np.asarray(jr), np.asarray(jf), rtol=1e-8)
-
-
-def test_gait_loss_gradient_through_heel_strikes_matches_central_differences():
+def test_gait_loss_gradient_through_heel_strikes_forward_reverse_and_central_differences():
     # The default (tuned) gait over 8.5 s: heel strikes at 3.15, 5.67 and 8.18 s. The loss
     # (speed, torso pitch, fall) is piecewise smooth: a rollout 1e-5 or 1e-6 away already
     # takes other contact-mode or machine decisions in 10-45 of its entries, and a quotient
@@ -107,9 +69,15 @@ def test_gait_loss_gradient_through_heel_strikes_matches_central_differences():
     E = jnp.eye(len(names))
     va, ad = jax.jit(jax.vmap(lambda e, z, A: jax.jvp(lambda y: loss(y, A), (z,), (e,)), in_axes=(0, None, None)))(E, z0, A)
     assert abs(float(va[0]) - float(value)) <= 1e-9 * float(value)
+    # Reverse mode (checkpointed, one step a chunk) through the same anchored walk: its value
+    # is the forward run's, and its gradient the forward mode's (measured 2026-12-21:
+    # 2.6e-9, 1.6e-9 and 3.1e-9 relative).
+    vr, rev = jax.jit(jax.value_and_grad(loss))(z0, A)
+    assert abs(float(vr) - float(value)) <= 1e-9 * float(value), (float(vr), float(value))
+    np.testing.assert_allclose(np.asarray(rev), np.asarray(ad), rtol=1e-8)
     h = 1e-5
     fd = np.array([(float(f(z0 + h * E[i])[0]) - float(f(z0 - h * E[i])[0])) / (2 * h) for i in range(len(names))])
-    print("loss", repr(float(value)), "ad", np.asarray(ad), "fd", fd, "rel", np.abs(fd / np.asarray(ad) - 1))
+    print("loss", repr(float(value)), "forward", np.asarray(ad), "reverse", np.asarray(rev), "fd", fd, "rel", np.abs(fd / np.asarray(ad) - 1))
     assert np.all(np.abs(fd) > 0.1)  # each parameter moves the loss
     np.testing.assert_allclose(fd, np.asarray(ad), rtol=1e-2)
 
