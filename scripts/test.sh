@@ -7,8 +7,9 @@ cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 if [ $# -eq 0 ]; then
   # Two workers, one test file each at a time (a file's module fixtures are built once):
-  # from a fresh clone, 19 min on 2 cores against 24 min in one process (10 min with a
-  # warm compile cache). TEST_WORKERS=0 runs in one process.
+  # from a fresh clone, 32 min on 2 cores (2026-12-21; half of its CPU time is XLA
+  # compiling), 20 min with the checkout's compile cache warm. TEST_WORKERS=0 runs in one
+  # process.
   .venv/bin/python -m pytest -q -n "${TEST_WORKERS:-2}" --dist loadfile
 else
   .venv/bin/python -m pytest -q "$@"
