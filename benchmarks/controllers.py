@@ -15,6 +15,10 @@ On the `tree9` model (9 bodies, the biped's size, floating, no contact), release
   table capped at the 11 rows the machine can have on at once (a3, `Program.step_equations`,
   what (b) solves with: the 13 off slots are still evaluated, but only 11 slot rows are
   factorised);
+- (b0) (b)'s program built without the 13 slots that stay off (its machine and its 7
+  equations alone): what (b) would cost if carrying the 13 off slots cost nothing, so
+  (b0) / (a) is the floor the table's handling can approach with these equations and
+  this machine;
 - (c) as (b) plus Figure 8's quadratic (sum of |a_i|^2 + |alpha_i|^2 over all bodies),
   which takes the solve from the range-space Cholesky to the KKT LU.
 
@@ -70,8 +74,8 @@ def bench_params() -> BenchParams:
     return BenchParams(*(jnp.asarray(v, float) for v in (0.3, 0.1, 0.2, (np.cos(a), 0.0, np.sin(a), 0.0), 0.1)))
 
 
-def program_for(model: nj.Model, with_q: bool) -> C.Program:
-    """The (b) / (c) algorithm: 20 slots, 11 rows on."""
+def program_for(model: nj.Model, with_q: bool, off_slots: bool = True) -> C.Program:
+    """The (b) / (c) algorithm: 20 slots, 11 rows on (without the 13 off slots: (b0))."""
     ctl = C.Controller(model)
     sides = ("left", "right")
     off = [C.set_angle_with_pd(f"{s}-hip", f"{s}_hip") for s in sides]
@@ -79,7 +83,7 @@ def program_for(model: nj.Model, with_q: bool) -> C.Program:
     off += [C.move_to_target(f"{s}-heel", Point(f"{s}_foot", (-0.1, 0.0, -0.03))) for s in sides]
     off += [C.position_with_pd("torso-pos", Point("torso")), C.accelerate("com-accel", COM()),
             C.accelerate("torso-accel", BodyAccelerations(("torso",)))]
-    for eq in off:
+    for eq in off if off_slots else ():
         ctl.equation(eq)
     knees = [C.set_angle_with_pd(f"{s}-knee", f"{s}_knee") for s in sides]
     others = ([C.orient_with_pd("torso-orient", "torso")]
@@ -97,7 +101,7 @@ def program_for(model: nj.Model, with_q: bool) -> C.Program:
     machine.transition("A", "B", after, [C.set_data(k.name, target=lambda c: c.params.knee_alt) for k in knees])
     machine.transition("B", "A", after, [C.set_data(k.name, target=lambda c: c.params.knee) for k in knees])
     program = ctl.build()
-    assert len(program.equations.slots) == 20, len(program.equations.slots)
+    assert len(program.equations.slots) == (20 if off_slots else 7), len(program.equations.slots)
     return program
 
 
@@ -135,7 +139,8 @@ def main(argv=None):
     model = nj.load_model("tree9")
     params = bench_params()
     base_state = at_rest(nj.init_state(model))
-    progs = {"b": program_for(model, with_q=False), "c": program_for(model, with_q=True)}
+    progs = {"b": program_for(model, with_q=False), "b0": program_for(model, with_q=False, off_slots=False),
+             "c": program_for(model, with_q=True)}
     calls = {"a": _timer(lambda: nj.rollout(model, base_state, n_steps, DT))}
     # Where (b)'s cost goes: the same equations in the core without the machines, first
     # only the 7 that are on, then the whole 20-slot table (13 off); data as (b) sets it.
@@ -176,6 +181,7 @@ def main(argv=None):
     ratio_b = res["b"]["us_per_step"] / res["a"]["us_per_step"]
     ratio_c = res["c"]["us_per_step"] / res["a"]["us_per_step"]
     ratio_b_min = res["b"]["run_min_s"] / res["a"]["run_min_s"]
+    ratio_b0 = res["b0"]["us_per_step"] / res["a"]["us_per_step"]
 
     meta = {"jax": jax.__version__, "device": str(jax.devices()[0]), "cpu_count": os.cpu_count(),
                 "python": platform.python_version(), "machine": platform.machine(), "quick": args.quick,
@@ -185,6 +191,7 @@ def main(argv=None):
               "a2": "(a2) core, the 20-slot table (7 on), no machines",
               "a3": f"(a3) as (a2), capped at {prog_b.max_active_rows} rows",
               "b": "(b) Program: 20 slots, 11 rows on",
+              "b0": "(b0) (b) without its 13 off slots: 7 slots, 11 rows on",
               "c": "(c) (b) + Figure 8's Q (KKT solve)"}
     print(f"\ncontrollers benchmark, tree9 (9 bodies, no contact), CPU ({meta['cpu_count']} cores), "
           f"jax {meta['jax']}, dt = {DT * 1e3:g} ms, {n_steps} steps, median of {repeats} runs\n")
@@ -198,10 +205,12 @@ def main(argv=None):
         print(f"| {labels[k]} | {r['compile_s']:.2f} | {r['run_s']:.4f} [{r['run_min_s']:.4f}, {r['run_max_s']:.4f}] "
               f"| {r['us_per_step']:.1f} | {rat:.2f}x | {r['max_residual']:.1e} | {notes} |")
     print(f"\n(b) / (a) = {ratio_b:.2f}x of the medians, {ratio_b_min:.2f}x of the fastest runs "
-          f"(target <= 1.5x: {'met' if ratio_b <= 1.5 else 'NOT met'}); (c) / (a) = {ratio_c:.2f}x")
+          f"(target <= 1.5x: {'met' if ratio_b <= 1.5 else 'NOT met'}); (b0) / (a) = {ratio_b0:.2f}x "
+          f"(the 13 off slots cost nothing); (c) / (a) = {ratio_c:.2f}x")
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"meta": meta, "results": res, "ratio_b": ratio_b, "ratio_b_min": ratio_b_min, "ratio_c": ratio_c}, f,
+            json.dump({"meta": meta, "results": res, "ratio_b": ratio_b, "ratio_b_min": ratio_b_min,
+                       "ratio_b0": ratio_b0, "ratio_c": ratio_c}, f,
                       indent=2)
         print(f"wrote {args.json}")
     return ratio_b
