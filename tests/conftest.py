@@ -33,3 +33,15 @@ def _release_compiled_code():
     yield
     jax.clear_caches()
     gc.collect()
+
+
+# The longest test files first (from an empty compile cache, 2026-12-21: the slow biped
+# gradients and limit cycle 14 min, contact 10, the command-line walks 7): with two
+# workers each taking whole files in collection order (`--dist loadfile`), a long file
+# collected last left one worker running it alone for the last minutes.
+LONGEST_FIRST = ("test_tuning_slow.py", "test_contact.py", "test_walk_cli.py", "test_tuning.py")
+
+
+def pytest_collection_modifyitems(session, config, items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
