@@ -36,9 +36,10 @@ def _release_compiled_code():
 
 
 # The longest test files first (from an empty compile cache, 2026-12-21: the slow biped
-# gradients and limit cycle 14 min, contact 10, the command-line walks 7): with two
-# workers each taking whole files in collection order (`--dist loadfile`), a long file
-# collected last left one worker running it alone for the last minutes.
+# gradients and limit cycle 14 min, contact 10, the command-line walks 7). With two
+# workers taking whole files in collection order (`scripts/test.sh`: `--dist loadfile
+# --no-loadscope-reorder`), no long file starts last and runs alone at the end, as the
+# two-test slow file did under xdist's own order (the files with the most tests first).
 LONGEST_FIRST = ("test_tuning_slow.py", "test_contact.py", "test_walk_cli.py", "test_tuning.py")
 
 
