@@ -9,7 +9,7 @@ if [ $# -eq 0 ]; then
   # Two workers, one test file each at a time (a file's module fixtures are built once),
   # the files handed out in collection order, which tests/conftest.py starts with the
   # longest (xdist's default order, most tests first, left the two-test slow file last):
-  # from a fresh clone, 30 min on 2 cores (2026-12-21; half of its CPU time is XLA
+  # from a fresh clone, 27 min on 2 cores (2026-12-21; half of its CPU time is XLA
   # compiling), 20 min with the checkout's compile cache warm. TEST_WORKERS=0 runs in one
   # process.
   .venv/bin/python -m pytest -q -n "${TEST_WORKERS:-2}" --dist loadfile --no-loadscope-reorder
