@@ -10,7 +10,7 @@ if [ $# -eq 0 ]; then
   # the files handed out in collection order, which tests/conftest.py starts with the
   # longest (xdist's default order, most tests first, left the two-test slow file last):
   # from a fresh clone, 27 min on 2 cores (2026-12-21; half of its CPU time is XLA
-  # compiling), 20 min with the checkout's compile cache warm. TEST_WORKERS=0 runs in one
+  # compiling), 12.5 min with the checkout's compile cache warm. TEST_WORKERS=0 runs in one
   # process.
   .venv/bin/python -m pytest -q -n "${TEST_WORKERS:-2}" --dist loadfile --no-loadscope-reorder
 else
