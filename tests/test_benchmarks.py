@@ -182,6 +182,45 @@ def test_fragility_moves_one_parameter_per_run_and_counts_the_walks(monkeypatch,
         frag.main(["--set", "no_such_field=1", "--json", str(out)])
 
 
+def test_push_return_measures_each_push_against_the_unpushed_walk(monkeypatch, tmp_path, capsys):
+    # Sections of a fake rollout: the unpushed walk's, offset by the push's force (its fx)
+    # at every touch-down after the first, and a fall for one push; the rows must hold the
+    # distances from the unpushed sections, and the gaits their parameters.
+    pr = _load("bench_push_return", ROOT / "benchmarks" / "push_return.py")
+    from controllers.walking import WalkParams
+
+    x0 = np.arange(12.0).reshape(4, 3)
+    seen = []
+
+    def sections_fn(program, seconds, dt, pushes):
+        assert program == "program" and seconds == 3.0 and dt == 0.001
+        off = pushes[0][1] if pushes else 0.0
+
+        def run(params):
+            seen.append((tuple(pushes), params.time_in_air))
+            x = x0.copy()
+            x[1:, 0] += off * 1e-6
+            return x, 4, bool(pushes) and pushes[0][5] == "right_foot"
+        return run
+
+    monkeypatch.setattr(pr, "sections_fn", sections_fn)
+    monkeypatch.setattr(pr, "problem", lambda name: ("program", WalkParams(), None))
+    out = tmp_path / "p.json"
+    assert pr.main(["--seconds", "3", "--json", str(out)]) == 0
+    res = json.loads(out.read_text())
+    rows = res["rows"]
+    assert len(rows) == 2 * (1 + len(pr.PUSHES))
+    assert {t for _, t in seen} == {WalkParams().time_in_air, 0.5}  # the defaults and the hand-set step
+    none = [r for r in rows if r["push"] == "no push"]
+    assert all(r["stride_to_stride"] == pytest.approx([np.sqrt(27.0)] * 3) for r in none)  # rows 3 apart
+    for label, push in pr.PUSHES:
+        for r in (r for r in rows if r["push"] == label):
+            assert r["distance_from_unpushed"] == pytest.approx([0.0] + [abs(push[1]) * 1e-6] * 3)
+            assert r["fell"] == (push[5] == "right_foot") and r["push_tuple"] == list(push)
+    table = capsys.readouterr().out
+    assert "| right foot 5 N sideways at 5.0 s, 0.05 s | fell; " in table
+
+
 def test_threads_benchmark_runs_both_settings_and_compares_the_motion(tmp_path):
     """`benchmarks/threads.py` end to end on the smallest scene: a child per setting, the
     same motion in both (the thread count must not change a bit of it), a JSON of it all."""
