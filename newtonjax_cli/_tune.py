@@ -24,15 +24,9 @@ def _fmt(v):
 
 
 def _evaluate(objective, params):
-    import equinox as eqx
+    from tuning._tune import evaluate_loss
 
-    global _EVALUATE
-    if _EVALUATE is None:
-        _EVALUATE = eqx.filter_jit(lambda o, p: o.loss(p))
-    return _EVALUATE(objective, params)
-
-
-_EVALUATE = None
+    return evaluate_loss(objective, params)
 
 
 def cmd_tune(args) -> int:

@@ -143,6 +143,42 @@ def test_nelder_mead_history_pairs_each_loss_with_its_parameters():
     assert all(b <= a for a, b in zip(losses, losses[1:])), losses  # the best vertex never gets worse
 
 
+class Chaos(eqx.Module):
+    """A loss that rounds chaotically: 3000 steps of a coupled logistic map, whose last
+    digits depend on how the program that computes it was compiled (vmapped, or inside
+    another program)."""
+
+    scenario: _Scn = _Scn()
+
+    def with_steps(self, n):
+        return self
+
+    def loss(self, p, args=None):
+        r = 3.8 + 0.1 * jnp.tanh(p.a)
+
+        def step(x, _):
+            x = r * x * (1 - x)
+            return x.at[0].set(0.9 * x[0] + 0.1 * jnp.sin(x[1] + p.b) ** 2), None
+        x, _ = jax.lax.scan(step, jnp.array([0.3, 0.6, 0.2]), None, length=3000)
+        loss = jnp.sum(x * x) + (p.a - 1) ** 2 + (p.b - 0.5) ** 2
+        return loss, {"loss": loss, "metrics": {"x0": x[0]}}
+
+
+def test_nelder_mead_losses_are_the_ones_the_parameters_score_again():
+    # Every loss in the history, the first simplex's included, is exactly what
+    # `evaluate_loss` (the CLI's before/after summary) gives at that entry's parameters.
+    # Evaluated inside optimistix's compiled steps (vmapped for the first simplex), the
+    # first entry here was 4.00634 against 4.00359 on its own.
+    from tuning._tune import evaluate_loss
+
+    res = tuning.tune(Chaos(), SPACE2, solver="nelder_mead", max_steps=20, progress=False, simplex=0.5)
+    assert len(res.history) == 21
+    for e in res.history:
+        again = float(evaluate_loss(Chaos(), SPACE2.params(jnp.asarray(e["z"])))[0])
+        assert e["loss"] == again, (e["iteration"], e["loss"], again)
+    assert res.loss == float(evaluate_loss(Chaos(), res.params)[0])
+
+
 def test_nelder_mead_initial_simplex_is_the_size_asked_for():
     # Start at z = 0 (a = 0, b = 0 in the unbounded space): optimistix's default simplex
     # steps 2.5e-4 there; `simplex` sets one step for every unconstrained coordinate.

@@ -217,6 +217,45 @@ class _Fn(eqx.Module):
         return self.objective.residuals(params, args) if self.residuals else self.objective.loss(params, args)
 
 
+_LOSS = None
+
+
+def evaluate_loss(objective, params):
+    """`objective.loss(params)` as one compiled program of its own, the same one whoever asks:
+    `tune`'s Nelder-Mead (through `_HostEvaluated`) and `newtonjax tune`'s before/after
+    summary, so that a loss recorded in the history is the loss the tuned parameters score
+    when evaluated again."""
+    global _LOSS
+    if _LOSS is None:
+        _LOSS = eqx.filter_jit(lambda o, p: o.loss(p))
+    return _LOSS(objective, params)
+
+
+class _HostEvaluated(eqx.Module):
+    """The loss of `fn`'s parameters, computed by `evaluate_loss` through a host callback.
+
+    optimistix compiles the solver's step with the function inside it. A rollout compiled
+    into another program rounds differently, and past a heel strike the walk turns that
+    into another motion: Nelder-Mead's simplex then held losses that the same parameters
+    do not score on their own (a 5 s loss of 2.1e-4 in the history, 14.9 when evaluated
+    again, 2026-12-21). Nelder-Mead takes no derivatives, so its evaluations can run as
+    the standalone program instead."""
+
+    fn: _Fn
+
+    def __call__(self, z, args):
+        shape = jax.eval_shape(lambda y: self.fn(y, args), z)
+        # The function's arrays go in as operands (inside the solver's step they are
+        # tracers), the rest is put back around them on the host.
+        dynamic, static = eqx.partition(self.fn, eqx.is_array)
+
+        def host(y, arrays):
+            fn = eqx.combine(jax.tree.map(jnp.asarray, arrays), static)
+            out = evaluate_loss(fn.objective, fn.space.params(jnp.asarray(y)))
+            return jax.tree.map(lambda v, s: np.asarray(v, dtype=s.dtype).reshape(s.shape), out, shape)
+        return jax.pure_callback(host, shape, z, dynamic, vmap_method="sequential")
+
+
 class _ForwardJacobian(eqx.Module):
     """`fn` whose derivative is its forward-mode Jacobian in `z`: one tangent per parameter
     (vmapped `jax.jvp`), then a matrix product. optimistix takes gradients by
@@ -307,6 +346,8 @@ def _run_stage(obj, space, z, solver_name, stage, s_index, iteration, rtol, atol
 
     use_residuals = solver_name == "lm"
     fn = _Fn(obj, space, use_residuals)
+    if solver_name == "nelder_mead":
+        fn = _HostEvaluated(fn)
     if autodiff == "fwd" and solver_name in ("bfgs", "lm"):
         fn = _ForwardJacobian(fn)
     solver = _solver(solver_name, rtol, atol, simplex)
