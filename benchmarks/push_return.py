@@ -94,12 +94,11 @@ def main(argv=None) -> int:
             x, found, fell = np.asarray(x), int(found), bool(fell)
             row = dict(gait=gname, push=label, push_tuple=list(push) if push else None, touchdowns=found, fell=fell,
                        wall_s=time.perf_counter() - t0)
+            n = min(found, N_SECTIONS)
             if push is None:
                 unpushed[gname] = x
-                n = min(found, N_SECTIONS)
                 row["stride_to_stride"] = [float(np.linalg.norm(x[i + 1] - x[i])) for i in range(n - 1)]
             else:
-                n = min(found, N_SECTIONS)
                 row["distance_from_unpushed"] = [float(v) for v in np.linalg.norm(x - unpushed[gname], axis=1)[:n]]
             rows.append(row)
             shown = row.get("distance_from_unpushed", row.get("stride_to_stride"))

@@ -217,7 +217,7 @@ class _Fn(eqx.Module):
         return self.objective.residuals(params, args) if self.residuals else self.objective.loss(params, args)
 
 
-_LOSS = None
+_LOSS = eqx.filter_jit(lambda o, p: o.loss(p))
 
 
 def evaluate_loss(objective, params):
@@ -225,9 +225,6 @@ def evaluate_loss(objective, params):
     `tune`'s Nelder-Mead (through `_HostEvaluated`) and `newtonjax tune`'s before/after
     summary, so that a loss recorded in the history is the loss the tuned parameters score
     when evaluated again."""
-    global _LOSS
-    if _LOSS is None:
-        _LOSS = eqx.filter_jit(lambda o, p: o.loss(p))
     return _LOSS(objective, params)
 
 
