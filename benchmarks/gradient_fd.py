@@ -12,6 +12,10 @@ quotient across a consequential one measures its jump, not the slope.
 
     .venv/bin/python benchmarks/gradient_fd.py [--seconds 8.5] [--names time_in_air,step_length]
         [--steps 1e-3,3e-4,1e-4,1e-5,1e-6] [--params FILE.json] [--json FILE]
+        [--grid M [--grid-step 1.5e-6] [--grid-tol 1e-7]]
+
+`--grid M` also samples the plain loss at 2M+1 points along each name and reads the slope
+between its jumps with `tuning.piece_slope` (the test's central-difference check).
 
 Measured 2026-12-21 (default parameters, 8.5 s, heel strikes at 3.15, 5.67 and 8.18 s; README,
 "Tuning"): at h = 1e-5 the quotients of time_in_air, step_length and support_x agree with AD
@@ -54,6 +58,11 @@ def main(argv=None) -> int:
     ap.add_argument("--names", default=NAMES, help=f"parameters, comma-separated (default {NAMES})")
     ap.add_argument("--steps", default="1e-3,3e-4,1e-4,1e-5,1e-6", help="difference steps h, comma-separated")
     ap.add_argument("--params", help="a params JSON (default: the walk's defaults)")
+    ap.add_argument("--grid", type=int, default=0, metavar="M",
+                    help="also sample the plain loss at 2M+1 points --grid-step apart along each name and "
+                         "fit the slope between its jumps (tuning.piece_slope)")
+    ap.add_argument("--grid-step", type=float, default=1.5e-6)
+    ap.add_argument("--grid-tol", type=float, default=1e-7, help="piece_slope's tol (loss units)")
     ap.add_argument("--json", help="also write the figures here")
     args = ap.parse_args(argv)
     names = [n for n in args.names.split(",") if n]
@@ -99,6 +108,17 @@ def main(argv=None) -> int:
             differ = int(jnp.sum(tp.contact_mode != tm.contact_mode)) + int(jnp.sum(mp != mm))
             rows[nm]["fd"][f"{h:g}"] = {"quotient": fd, "rel_error": rel, "decisions_differ": differ}
             print(f"h {h:g}  {nm}: {fd:+.5e}  (rel. {rel:.2e}; +h/-h decisions differ in {differ} entries)", flush=True)
+    if args.grid > 0:
+        t = args.grid_step * np.arange(-args.grid, args.grid + 1)
+        for i, nm in enumerate(names):
+            vals = np.array([float(f(z0 + tj * E[i])[0]) for tj in t])
+            slope, inl = tuning.piece_slope(t, vals, args.grid_tol)
+            rel = abs(slope - ad[i]) / max(abs(ad[i]), 1e-300)
+            rows[nm]["grid"] = {"step": args.grid_step, "tol": args.grid_tol, "values": vals.tolist(),
+                                "piece_slope": slope, "rel_error": rel, "on_the_line": int(inl.sum())}
+            print(f"grid {len(t)} x {args.grid_step:g}  {nm}: piece slope {slope:+.5e} (rel. {rel:.2e}) on "
+                  f"{int(inl.sum())} of {len(t)} samples; quotients {np.array2string(np.diff(vals) / args.grid_step, precision=3)}",
+                  flush=True)
     if args.json:
         meta = common.machine_info() | {"seconds": args.seconds, "params": args.params, "heel_strikes": strikes,
                                         "loss": float(value)}

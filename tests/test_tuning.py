@@ -453,6 +453,28 @@ def test_floquet_multipliers_of_a_limit_cycle_match_the_analytic_value():
     assert float((x1[0] - x_star[0]) / (x0[0] - x_star[0])) == pytest.approx(exact, rel=0.05)
 
 
+def test_piece_slope_reads_the_slope_between_jumps():
+    # A line of slope -1.3 that jumps by 2.6e-5 at about 40% of the samples (the shape
+    # of the biped's gait loss at 1e-6 spacing), with 1e-9 of noise.
+    rng = np.random.default_rng(0)
+    t = np.arange(-10, 11) * 1.5e-6
+    jumps = rng.random(t.size) < 0.4
+    v = 0.095 - 1.3 * t + 2.6e-5 * jumps + 1e-9 * rng.standard_normal(t.size)
+    slope, inl = tuning.piece_slope(t, v, tol=1e-7)
+    assert abs(slope + 1.3) < 1e-3
+    np.testing.assert_array_equal(inl, ~jumps)  # the larger level, exactly
+    # A single central quotient straddling a jump is far off: the reason for the function.
+    k = int(np.flatnonzero(jumps[11:] != jumps[:10][::-1])[0])
+    assert abs((v[11 + k] - v[9 - k]) / (t[11 + k] - t[9 - k]) + 1.3) > 0.5
+    # Samples with no common line: the set it finds is small, and says so.
+    _, inl = tuning.piece_slope(t, rng.standard_normal(t.size) * 1e-5, tol=1e-7)
+    assert inl.sum() <= 3
+    with pytest.raises(ValueError, match="at least 3"):
+        tuning.piece_slope(t[:2], v[:2], tol=1e-7)
+    with pytest.raises(ValueError, match="tol must be positive"):
+        tuning.piece_slope(t, v, tol=0.0)
+
+
 def test_touchdown_sections_pick_the_strikes_of_one_foot():
     import types
 

@@ -37,6 +37,7 @@ from ._stability import floquet_multipliers as floquet_multipliers
 from ._stability import jacobian as jacobian
 from ._stability import multipliers as multipliers
 from ._stability import periodicity_residual as periodicity_residual
+from ._stability import piece_slope as piece_slope
 from ._stability import reduced_jacobian as reduced_jacobian
 from ._stability import section_map as section_map
 from ._stability import spectral_radius as spectral_radius

@@ -97,6 +97,45 @@ def fd_jacobian(P, x, args=None, h: float = 1e-6, basis=None, batch: str = "vmap
     return jax.jit(jax.vmap(column, in_axes=1, out_axes=1))(E)
 
 
+def piece_slope(t, values, tol: float):
+    """The slope of a piecewise-smooth function between its jumps, from samples.
+
+    `values[j]` is the function at `t[j]`. A loss through contact decisions jumps, and a
+    difference quotient that straddles a jump measures the jump. This finds the largest
+    set of samples that lie on one straight line to within `tol` (every line through two
+    samples is tried, then refitted by least squares on its inliers), and returns
+    `(slope, inliers)`: that set's least-squares slope and a boolean mask of the set.
+    Samples on other pieces of the same slope (a constant jump between them) are not in
+    the set; where the pieces have no common slope, the set is small, and the caller
+    should check its size. Host-side numpy, for a few dozen samples."""
+    t = np.asarray(t, float)
+    v = np.asarray(values, float)
+    if t.ndim != 1 or t.shape != v.shape or len(t) < 3:
+        raise ValueError(f"t and values must be 1-D of one length, at least 3; got {t.shape} and {v.shape}")
+    if not tol > 0:
+        raise ValueError(f"tol must be positive, got {tol!r}")
+    best, best_key = None, None
+    for j in range(len(t)):
+        for k in range(j + 1, len(t)):
+            if t[k] == t[j]:
+                continue
+            s = (v[k] - v[j]) / (t[k] - t[j])
+            r = np.abs(v - v[j] - s * (t - t[j]))
+            inl = r <= tol
+            key = (int(inl.sum()), -float(r[inl].sum()))
+            if best_key is None or key > best_key:
+                best, best_key = inl, key
+    inl = best
+    for _ in range(3):  # refit; the set may change once the line is the least-squares one
+        A = np.stack([np.ones(int(inl.sum())), t[inl]], axis=1)
+        c = np.linalg.lstsq(A, v[inl], rcond=None)[0]
+        new = np.abs(v - c[0] - c[1] * t) <= tol
+        if new.sum() < 2 or np.array_equal(new, inl):
+            break
+        inl = new
+    return float(c[1]), inl
+
+
 def multipliers(J):
     """Eigenvalues of a map's Jacobian, largest magnitude first (complex)."""
     ev = np.linalg.eigvals(np.asarray(J))
