@@ -42,12 +42,12 @@ def test_gait_loss_gradient_through_heel_strikes_forward_reverse_and_central_dif
     # compiled rounding had changed). So the difference check reads the slope of the loss
     # between its jumps: `tuning.piece_slope` over 13 samples 1.5e-6 apart, the largest set
     # of them on one line to 1e-7. On those 21 samples it gave step_length -1.3680 (AD
-    # -1.3708, 0.20%) and support_x -1.2790 (AD -1.2759, 0.24%); this test's 13 gave -1.36799
-    # on 9 and -1.27597 on 7 (0.20%, 0.008%). For time_in_air both levels
-    # gave -0.865, 2.2% steeper than AD's -0.846, so it is checked here by forward against
-    # reverse mode only (README, "Tuning": the contact search
-    # loop drops the sliding directions' derivatives; a fix waits on branch search-dir-derivative). AD is the slope of the piece
-    # the rollout is on (anchored, so it is the plain run's piece).
+    # -1.3708, 0.20%) and support_x -1.2790 (AD -1.2759, 0.24%); this test's 13 gave
+    # -1.36799 on 9 and -1.27597 on 7 (0.20%, 0.008%). For time_in_air both levels gave
+    # -0.865, 2.2% steeper than AD's -0.846, so it is checked here by forward against
+    # reverse mode only (README, "Tuning": the contact search loop drops the sliding
+    # directions' derivatives; a fix waits on branch search-dir-derivative). AD is the slope
+    # of the piece the rollout is on (anchored, so it is the plain run's piece).
     names = ("time_in_air", "step_length", "support_x")
     model = nj.load_model("biped")
     prog = walking_program(model)
