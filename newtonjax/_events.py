@@ -123,6 +123,12 @@ def solve_contacts(model, equations, state, params, dt, *, impulse=False, vn_tar
         start = jax.lax.stop_gradient((jnp.int32(2), nxt0, nsdir0, nxt1, nsdir1, memo))
         i, mode, sdir, _, _, memo = jax.lax.while_loop(unsettled, one, start)
         # The pass at index 2 used the second pass's directions: keep their derivatives.
+        # Later passes' directions come out of the loop without any: take their derivatives
+        # from the update of the pass before the last (solved again under differentiation),
+        # with that pass's own directions held (one level).
+        m_prev, d_prev, _, _ = memo
+        d_tangent = _direction_tangent(model, layout, fixed, hold, m_prev, d_prev, engages(i - 2))
+        sdir = jnp.where(i > 3, sdir + d_tangent, sdir)
         sdir = jnp.where(i == 3, nsdir1, sdir)
         # The last pass solved under the settled modes (`memo[3]`); its derivatives come
         # from that solve differentiated again, which only runs under differentiation.
@@ -147,6 +153,30 @@ def _pass(model, layout, fixed, hold, mode, sdir, engage):
     sol = _solve_pass(model, fixed, mode, sdir)
     new_mode, new_sdir = _update_pass(model, layout, fixed, hold, mode, sdir, engage, sol)
     return sol, new_mode, new_sdir
+
+
+def _direction_tangent(model, layout, fixed, hold, mode, sdir, engage):
+    """Zeros shaped like `sdir`, whose tangent is that of the sliding directions the update
+    after a pass under `(mode, sdir)` gives, `sdir` itself held. Added to directions that
+    came out of the search loop without derivatives, it gives them those of their last
+    update without changing their values: forward-only runs add exact zeros and skip the
+    pass, and only differentiation solves it again."""
+
+    @jax.custom_jvp
+    def zero(fixed, hold, sdir, mode, engage):
+        return jnp.zeros_like(sdir)
+
+    @zero.defjvp
+    def _(primals, tangents):
+        fixed, hold, sdir, mode, engage = primals
+
+        def directions(fx, hd):
+            return _update_pass(model, layout, fx, hd, mode, sdir, engage, _solve_pass(model, fx, mode, sdir))[1]
+
+        _, t = jax.jvp(directions, (fixed, hold), tangents[:2])
+        return jnp.zeros_like(sdir), t
+
+    return zero(fixed, hold, sdir, mode, engage)
 
 
 def _settled_solve(model, fixed, mode, sdir, found):
