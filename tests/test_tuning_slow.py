@@ -35,19 +35,17 @@ KINEMATIC = [tuning.Term("speed", target=0.1, scale=0.1), tuning.Term("torso_pit
 def test_gait_loss_gradient_through_heel_strikes_forward_reverse_and_central_differences():
     # The default (tuned) gait over 8.5 s: heel strikes at 3.15, 5.67 and 8.18 s. The loss
     # (speed, torso pitch, fall) is piecewise smooth, and its pieces are short. Measured
-    # 2026-12-21 afternoon on 21 samples 1e-6 apart: it jumps by 2.6e-5 between two levels
-    # at 40-60% of them (one decision taken either way), and by 1e-7 to 5e-7 more rarely. A
-    # single central quotient at h = 1e-5, which agreed with AD to 0.3-0.4% that morning,
-    # measured a jump that afternoon (time_in_air -1.918 against AD's -0.846; the VM's
-    # compiled rounding had changed). So the difference check reads the slope of the loss
-    # between its jumps: `tuning.piece_slope` over 13 samples 1.5e-6 apart, the largest set
-    # of them on one line to 1e-7. On those 21 samples it gave step_length -1.3680 (AD
-    # -1.3708, 0.20%) and support_x -1.2790 (AD -1.2759, 0.24%); this test's 13 gave
-    # -1.36799 on 9 and -1.27597 on 7 (0.20%, 0.008%). For time_in_air both levels gave
-    # -0.865, 2.2% steeper than AD's -0.846, so it is checked here by forward against
-    # reverse mode only (README, "Tuning": the contact search loop drops the sliding
-    # directions' derivatives; a fix waits on branch search-dir-derivative). AD is the slope
-    # of the piece the rollout is on (anchored, so it is the plain run's piece).
+    # 2026-12-21 on 21 samples 1e-6 apart: it jumps by 2.6e-5 between two levels at 40-60%
+    # of them (one decision taken either way), and by 1e-7 to 5e-7 more rarely. A single
+    # central quotient at h = 1e-5 measures whichever jump it straddles, and which one that
+    # is depends on the machine's compiled rounding (it once gave time_in_air -1.918 against
+    # AD's -0.846). So the difference check reads the slope of the loss between its jumps:
+    # `tuning.piece_slope` over 13 samples 1.5e-6 apart, the largest set of them on one line
+    # to 1e-7. Measured 2026-12-21 on this test's 13 samples: time_in_air AD -0.86036 against
+    # a piece slope of -0.86238 (0.23%, 6 of 13), step_length 0.29%, support_x 0.09%. Before
+    # the contact search loop's sliding directions were differentiated (newtonjax/_events.py,
+    # `search`), time_in_air's AD was -0.846, 2.2% off its slope on both levels. AD is the
+    # slope of the piece the rollout is on (anchored, so it is the plain run's piece).
     names = ("time_in_air", "step_length", "support_x")
     model = nj.load_model("biped")
     prog = walking_program(model)
@@ -85,8 +83,6 @@ def test_gait_loss_gradient_through_heel_strikes_forward_reverse_and_central_dif
     h, m, tol = 1.5e-6, 6, 1e-7
     t = h * np.arange(-m, m + 1)
     for i, name in enumerate(names):
-        if name == "time_in_air":
-            continue
         vals = np.array([float(f(z0 + tj * E[i])[0]) for tj in t])
         slope, inl = tuning.piece_slope(t, vals, tol)
         print(name, "AD", float(ad[i]), "piece slope", slope, "on", int(inl.sum()), "of", len(t),
