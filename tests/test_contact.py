@@ -225,6 +225,45 @@ def test_the_settled_solve_returns_what_the_search_found_and_the_solves_derivati
     np.testing.assert_allclose(float(g), float(g_ref), rtol=1e-12)
 
 
+def test_the_direction_tangent_is_zero_with_the_sliding_directions_derivatives():
+    # Directions that come out of the search loop carry no derivatives; `_direction_tangent`
+    # adds zeros whose tangent is that of the directions' last update (the pass solved
+    # again under differentiation). The resting box moving at (v, 6 mm/s): its sticking
+    # corners cannot stop within the step, and two of them break into sliding along a
+    # direction that turns with v.
+    from newtonjax._events import _direction_tangent, _solve_pass, _update_pass, pass_inputs
+
+    model = nj.load_model("resting_box")
+    state, _ = nj.rollout(model, nj.init_state(model), 50, 1e-3)
+    eqs = nj.empty_equations(model)
+    mode, sdir, hold, engage = state.contact_mode, state.contact_dir, state.contact_hold, jnp.bool_(True)
+
+    def fixed_at(v):
+        vel = state.bodies.vel.at[0, :2].set(jnp.stack([v, 0.006]))
+        return pass_inputs(model, eqs, eqx.tree_at(lambda s: s.bodies.vel, state, vel), None, 1e-3)[1]
+
+    def updated(v):  # the directions after one pass, derivatives and all
+        fx = fixed_at(v)
+        return _update_pass(model, eqs.layout, fx, hold, mode, sdir, engage, _solve_pass(model, fx, mode, sdir))[1]
+
+    def tangent(v):
+        return _direction_tangent(model, eqs.layout, fixed_at(v), hold, mode, sdir, engage)
+
+    assert np.sum(np.asarray(updated(0.01))[:, 0] != 0) == 2  # two corners slide
+    np.testing.assert_array_equal(np.asarray(jax.jit(tangent)(0.01)), np.zeros(sdir.shape))
+    _, dz = jax.jvp(tangent, (0.01,), (1.0,))
+    _, dref = jax.jvp(updated, (0.01,), (1.0,))
+    np.testing.assert_allclose(np.asarray(dz), np.asarray(dref), rtol=1e-12, atol=1e-12)
+    assert np.abs(np.asarray(dref)).max() > 1.0  # the sliding direction does turn with v
+    h = 1e-7  # and it is the directions' true derivative
+    fd = (np.asarray(updated(0.01 + h)) - np.asarray(updated(0.01 - h))) / (2 * h)
+    np.testing.assert_allclose(np.asarray(dref), fd, rtol=1e-5, atol=1e-5)
+    w = jnp.arange(1.0, 1.0 + sdir.size).reshape(sdir.shape)
+    g = jax.grad(lambda v: jnp.sum(w * tangent(v)))(0.01)
+    g_ref = jax.grad(lambda v: jnp.sum(w * updated(v)))(0.01)
+    np.testing.assert_allclose(float(g), float(g_ref), rtol=1e-12)
+
+
 def test_penetration_metric_reads_the_depth_and_hard_contact_pushes_it_out():
     from tuning.metrics import penetration
 
