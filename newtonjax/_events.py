@@ -171,7 +171,7 @@ def _direction_tangent(model, layout, fixed, hold, mode, sdir, engage):
         fixed, hold, sdir, mode, engage = primals
 
         def directions(fx, hd):
-            return _update_pass(model, layout, fx, hd, mode, sdir, engage, _solve_pass(model, fx, mode, sdir))[1]
+            return _pass(model, layout, fx, hd, mode, sdir, engage)[2]
 
         _, t = jax.jvp(directions, (fixed, hold), tangents[:2])
         return jnp.zeros_like(sdir), t

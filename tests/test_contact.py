@@ -231,7 +231,7 @@ def test_the_direction_tangent_is_zero_with_the_sliding_directions_derivatives()
     # again under differentiation). The resting box moving at (v, 6 mm/s): its sticking
     # corners cannot stop within the step, and two of them break into sliding along a
     # direction that turns with v.
-    from newtonjax._events import _direction_tangent, _solve_pass, _update_pass, pass_inputs
+    from newtonjax._events import _direction_tangent, _pass, pass_inputs
 
     model = nj.load_model("resting_box")
     state, _ = nj.rollout(model, nj.init_state(model), 50, 1e-3)
@@ -243,8 +243,7 @@ def test_the_direction_tangent_is_zero_with_the_sliding_directions_derivatives()
         return pass_inputs(model, eqs, eqx.tree_at(lambda s: s.bodies.vel, state, vel), None, 1e-3)[1]
 
     def updated(v):  # the directions after one pass, derivatives and all
-        fx = fixed_at(v)
-        return _update_pass(model, eqs.layout, fx, hold, mode, sdir, engage, _solve_pass(model, fx, mode, sdir))[1]
+        return _pass(model, eqs.layout, fixed_at(v), hold, mode, sdir, engage)[2]
 
     def tangent(v):
         return _direction_tangent(model, eqs.layout, fixed_at(v), hold, mode, sdir, engage)
