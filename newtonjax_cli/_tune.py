@@ -23,10 +23,10 @@ def _fmt(v):
     return str(v)
 
 
-def _evaluate(objective, params):
+def _evaluate(objective, params, host_terms=()):
     from tuning._tune import evaluate_loss
 
-    return evaluate_loss(objective, params)
+    return evaluate_loss(objective, params, host_terms)
 
 
 def cmd_tune(args) -> int:
@@ -47,17 +47,18 @@ def cmd_tune(args) -> int:
     for p in files.values():  # refuse before the work, not after it
         check_writable(p, args.force or args.resume)
     out.mkdir(parents=True, exist_ok=True)
-    names = [t.name for t in cfg.objective.terms]
+    names = [t.name for t in cfg.objective.terms] + [t.name for t in cfg.host_terms]
     print(f"newtonjax tune: {cfg.path} ({cfg.name}; {cfg.solver}; {cfg.space.size} parameters: "
           f"{', '.join(cfg.space.names)}; horizons {', '.join(f'{s.n_steps * cfg.objective.scenario.dt:g} s' for s in cfg.stages)})",
           flush=True)
     t0 = time.perf_counter()
     result = tune(cfg.objective, cfg.space, cfg.params0, solver=cfg.solver, stages=cfg.stages, rtol=cfg.rtol,
                   atol=cfg.atol, autodiff=cfg.autodiff, progress=not args.quiet, key_metrics=names,
-                  history_path=files["history.json"], resume=resume, simplex=cfg.simplex)
+                  history_path=files["history.json"], resume=resume, simplex=cfg.simplex,
+                  host_terms=cfg.host_terms)
     tune_time = time.perf_counter() - t0
     # Before and after on the final horizon (the first iterations may have run on shorter ones).
-    evaluate = (lambda p: _evaluate(cfg.objective, p))
+    evaluate = (lambda p: _evaluate(cfg.objective, p, cfg.host_terms))
     summary = {"config": str(cfg.path), "problem": cfg.name, "solver": cfg.solver, "autodiff": cfg.autodiff,
                "horizon": cfg.objective.scenario.seconds, "stop_reason": result.stop_reason,
                "iterations": result.iterations, "evaluations": result.evaluations, "wall_time": tune_time,

@@ -314,6 +314,8 @@ def test_committed_configs_load():
     for path in walks:
         data = __import__("tomllib").loads(path.read_text())
         assert data["problem"]["name"] == "walk" and data["params"] and data["objective"]
+    stable = load_config(root / "tune_walk_stable.toml")  # the return probe from its second stage
+    assert len(stable.stages) == 2 and [t.from_stage for t in stable.host_terms] == [1]
 
 
 def test_anchored_rollout_has_the_plain_value_and_the_derivatives_through_every_chunk():
@@ -585,3 +587,86 @@ def test_tune_raises_a_stability_margin_to_its_target():
     assert res.history[-1]["metrics"]["margin"] >= 0.9 - 1e-3, res.history[-1]
     a = float(res.params.a)
     assert a >= math.log(10) / (4 * math.pi) * (1 - 1e-2)
+
+
+class _Bump:
+    """A host term: a bump in `a` centred at 0.5, recorded as `bump`; it counts its calls."""
+
+    name = "bump"
+
+    def __init__(self):
+        self.calls = 0
+
+    def __call__(self, params):
+        self.calls += 1
+        return 3.0 * math.exp(-((float(params.a) - 0.5) / 0.3) ** 2)
+
+
+def test_host_terms_are_added_to_every_nelder_mead_loss_and_recorded():
+    # Rosenbrock's minimum is at a = 1; the bump adds up to 3 near a = 0.5. Every history
+    # entry's loss is the objective's plus the bump at its parameters, the bump is among its
+    # metrics, and `evaluate_loss` with the same terms gives the same loss again.
+    from tuning._tune import evaluate_loss
+
+    bump = _Bump()
+    res = tuning.tune(Rosenbrock(bowl=True), SPACE2, solver="nelder_mead", max_steps=15, progress=False,
+                      simplex=0.5, host_terms=(bump,))
+    # Every evaluation is counted, shrinks' re-evaluated simplices included (until
+    # 2026-12-21 the count added optimistix's cumulative shrink count at every step).
+    assert res.evaluations == bump.calls == res.history[-1]["evaluations"] > 3 + 2 * 15
+    for e in res.history[1:]:
+        p = SPACE2.params(jnp.asarray(e["z"]))
+        plain = float(evaluate_loss(Rosenbrock(bowl=True), p)[0])
+        assert "bump" in e["metrics"]  # (Nelder-Mead's metrics are those of the last vertex tried)
+        assert e["loss"] == pytest.approx(plain + bump(p), rel=1e-12)
+        assert e["loss"] == float(evaluate_loss(Rosenbrock(bowl=True), p, (bump,))[0])
+    assert any(e["metrics"]["bump"] > 1e-3 for e in res.history[1:])  # the term did something
+    with pytest.raises(ValueError, match=r"host_terms \(bump\) have no derivative: use solver .nelder_mead."):
+        tuning.tune(Rosenbrock(bowl=True), SPACE2, solver="bfgs", max_steps=1, progress=False, host_terms=(bump,))
+    # From a later stage only: the first stage's losses are the objective's alone.
+    late = _Bump()
+    late.from_stage = 1
+    res = tuning.tune(Rosenbrock(bowl=True), SPACE2, solver="nelder_mead", progress=False, simplex=0.5,
+                      stages=[tuning.Stage(1, 4), tuning.Stage(1, 4)], host_terms=(late,))
+    assert {e["stage"] for e in res.history} == {0, 1}
+    for e in res.history[1:]:
+        p = SPACE2.params(jnp.asarray(e["z"]))
+        plain = float(evaluate_loss(Rosenbrock(bowl=True), p)[0])
+        if not e["start"]:  # (a stage's first entry records no metrics)
+            assert ("bump" in e["metrics"]) == (e["stage"] == 1)
+        assert e["loss"] == pytest.approx(plain + (bump(p) if e["stage"] == 1 else 0.0), rel=1e-12)
+
+
+WALK_PROBE_CONFIG = {
+    "problem": {"name": "walk", "seconds": 1.0},
+    "params": {"time_in_air": {"lower": 0.2, "upper": 1.5}},
+    "objective": {"fall": {"kind": "max", "target": 0.0, "scale": 0.05}},
+    "solver": {"name": "nelder_mead"},
+    "probe": {"strides": 2, "directions": 3, "perturb": 1e-4, "seed": 4, "weight": 0.5},
+}
+
+
+def test_probe_config_loads_and_its_errors_name_the_entry():
+    cfg = config_from_dict(WALK_PROBE_CONFIG)
+    (probe,) = cfg.host_terms
+    assert isinstance(probe, tuning.ReturnProbe)
+    assert (probe.strides, probe.directions, probe.perturb, probe.seed, probe.weight) == (2, 3, 1e-4, 4, 0.5)
+    assert probe.from_stage == 0
+    two = dict(WALK_PROBE_CONFIG, stages=[{"seconds": 0.5}, {"seconds": 1.0}],
+               probe=dict(WALK_PROBE_CONFIG["probe"], from_stage=1))
+    assert config_from_dict(two).host_terms[0].from_stage == 1
+    with pytest.raises(ValueError, match=r"\[probe\] from_stage 2 is past the last of the 2 stage"):
+        config_from_dict(dict(two, probe={"from_stage": 2}))
+    assert config_from_dict({k: v for k, v in WALK_PROBE_CONFIG.items() if k != "probe"}).host_terms == ()
+    for change, match in (({"solver": {"name": "bfgs"}}, r"\[probe\] the return probe has no derivative"),
+                          ({"probe": {"strides": 0}}, r"\[probe\] strides must be positive"),
+                          ({"probe": {"perturb": -1e-4}}, r"\[probe\] perturb must be positive"),
+                          ({"probe": {"seed": -1}}, r"\[probe\] ReturnProbe: seed must be 0 or more"),
+                          ({"probe": {"max_stride": 0.1}}, r"\[probe\] ReturnProbe: max_stride must be more than"),
+                          ({"probe": {"stride": 2}}, r"\[probe\] unknown keys \['stride'\]"),
+                          ({"problem": {"name": "walk", "pushes": [[1.0, 10.0, 0.0, 0.0, 0.1]]}},
+                           r"\[probe\] the return probe's strides have no pushes")):
+        with pytest.raises(ValueError, match=match):
+            config_from_dict(dict(WALK_PROBE_CONFIG, **change))
+    with pytest.raises(ValueError, match=r"\[probe\] .*problem 'arm' has none"):
+        config_from_dict(dict(ARM_CONFIG, solver={"name": "nelder_mead"}, probe={}))

@@ -29,6 +29,7 @@ from ._rollout import Scenario as Scenario
 from ._space import Bounded as Bounded
 from ._space import ParamSpace as ParamSpace
 from ._space import all_fields as all_fields
+from ._probe import ReturnProbe as ReturnProbe
 from ._stability import BipedStrideMap as BipedStrideMap
 from ._stability import StabilityMargin as StabilityMargin
 from ._stability import fd_jacobian as fd_jacobian

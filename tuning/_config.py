@@ -30,6 +30,14 @@ atol = 1e-6
 autodiff = "bwd"       # bwd | fwd
 simplex = 0.5          # nelder_mead only: initial step along each unconstrained coordinate
 
+# [probe]              # optional, walk with nelder_mead only: the return probe (`tuning.ReturnProbe`)
+# strides = 2          # probe the state at the foot's 2nd touch-down
+# directions = 2       # random tangent directions, each `perturb` long, one stride followed
+# perturb = 1e-4
+# seed = 1
+# weight = 1.0         # adds weight * mean log(1 + |P(x + d) - P(x)| / perturb) to the loss
+# from_stage = 0       # the first stage it is added in (0: all)
+
 [[stages]]             # horizon continuation (optional)
 seconds = 1.0
 max_steps = 5
@@ -52,7 +60,8 @@ from ._rollout import Rollout, Scenario
 from ._space import Bounded, ParamSpace
 from ._tune import SOLVERS, Stage
 
-SECTIONS = ("problem", "start", "params", "objective", "solver", "stages", "verify")
+SECTIONS = ("problem", "start", "params", "objective", "solver", "stages", "verify", "probe")
+PROBE_KEYS = ("side", "strides", "directions", "perturb", "max_stride", "seed", "weight", "from_stage")
 
 
 def tip_x(r: Rollout):
@@ -117,6 +126,7 @@ class TuneConfig:
     verify_seconds: float | None
     data: dict
     simplex: float | None = None
+    host_terms: tuple = ()
 
 
 def _err(path, where, msg):
@@ -253,10 +263,44 @@ def config_from_dict(data: Mapping, path="<config>") -> TuneConfig:
     vs = verify.get("seconds")
     vs = None if vs is None else _number(path, "verify", "seconds", vs, positive=True)
     scenario = Scenario(program, stages[-1].n_steps, dt, tuple(pushes), ck, anchor)
+    host_terms = () if "probe" not in data else (_probe(path, data["probe"], name, solver, program, dt, pushes),)
+    if host_terms and host_terms[0].from_stage >= len(stages):
+        raise _err(path, "probe", f"from_stage {host_terms[0].from_stage} is past the last of the "
+                                  f"{len(stages)} stage(s)")
     return TuneConfig(pathlib.Path(path), name, Objective(scenario, terms), space, params0, solver, max_steps,
                       _number(path, "solver", "rtol", sol.get("rtol", 1e-5), positive=True),
                       _number(path, "solver", "atol", sol.get("atol", 1e-6), positive=True), autodiff, tuple(stages),
-                      vs, dict(data), simplex)
+                      vs, dict(data), simplex, host_terms)
+
+
+def _probe(path, spec, name, solver, program, dt, pushes):
+    """The `[probe]` section: a `ReturnProbe` on the walk, for Nelder-Mead."""
+    from ._probe import ReturnProbe
+
+    if not isinstance(spec, Mapping):
+        raise _err(path, "probe", f"must be a table, got {spec!r}")
+    extra = set(spec) - set(PROBE_KEYS)
+    if extra:
+        raise _err(path, "probe", f"unknown keys {sorted(extra)} (allowed: {', '.join(PROBE_KEYS)})")
+    if name != "walk":
+        raise _err(path, "probe", f"the return probe follows the walk's strides; problem '{name}' has none")
+    if solver != "nelder_mead":
+        raise _err(path, "probe", f"the return probe has no derivative: it needs solver 'nelder_mead', not {solver!r}")
+    if pushes:
+        raise _err(path, "probe", "the return probe's strides have no pushes: leave [problem] pushes out with it")
+    kw = {}
+    for key in ("strides", "directions", "seed", "from_stage"):
+        if key in spec:
+            kw[key] = _number(path, "probe", key, spec[key], positive=key in ("strides", "directions"), integer=True)
+    for key in ("perturb", "max_stride", "weight"):
+        if key in spec:
+            kw[key] = _number(path, "probe", key, spec[key], positive=True)
+    if "side" in spec:
+        kw["side"] = str(spec["side"])
+    try:
+        return ReturnProbe(program, dt, **kw)
+    except ValueError as e:
+        raise _err(path, "probe", str(e)) from None
 
 
 def _as_arrays(params):

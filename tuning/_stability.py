@@ -395,11 +395,15 @@ class BipedStrideMap:
     def __call__(self, x, params=None):
         """`P(x, params) -> (x_next, aux)` (`aux`: found, stride time)."""
         params = self.params if params is None else params
-        tmpl = self.template
-        bodies = vector_bodies(x, self.model.n_bodies, tmpl.bodies.pos[self.foot, 0])
-        st = dataclasses.replace(tmpl, bodies=bodies)
+        return self.stride_from(self.template, self.template_touchdown, x, params)
+
+    def stride_from(self, template, template_touchdown, x, params):
+        """`P(x, params)` from a given template state and its touch-down time (those of
+        `find_template` in `__call__`): as arguments, one compile serves every template."""
+        bodies = vector_bodies(x, self.model.n_bodies, template.bodies.pos[self.foot, 0])
+        st = dataclasses.replace(template, bodies=bodies)
         hit, found, t_td = self._scan_to_touchdown(st, params, self.n_max, self.min_steps)
-        return self.section(hit), {"found": found, "stride_time": t_td - self.template_touchdown}
+        return self.section(hit), {"found": found, "stride_time": t_td - template_touchdown}
 
     def touching_slots(self, x, touch: float = 1e-4) -> np.ndarray:
         """The contact slots whose points are within `touch` (m) of the ground at section
@@ -410,7 +414,7 @@ class BipedStrideMap:
         gap = np.asarray(contact_geometry(self.model, kinematics(self.model, b)).dist)
         return np.flatnonzero(gap < touch)
 
-    def tangent_basis(self, x, contacts: bool = True, touch: float = 1e-4) -> np.ndarray:
+    def tangent_basis(self, x, contacts: bool = True, touch: float = 1e-4, compiled: bool = False) -> np.ndarray:
         """An orthonormal basis (n, d) of the directions in which a section vector can move
         while the joints stay together, the quaternions unit and the joint velocity
         constraints hold: the null space of the constraints' Jacobian at `x`. The map's
@@ -425,10 +429,23 @@ class BipedStrideMap:
         contacts are on, which the template's contact state does not follow. Those points
         are `touching_slots(x, touch)`."""
         touching = self.touching_slots(x, touch) if contacts else np.zeros(0, int)
-        G = np.asarray(jax.jacfwd(self._constraints(touching))(jnp.asarray(x)))
+        # `compiled`: the Jacobian from one compiled program per set of touching slots
+        # (`ReturnProbe`, called once a loss evaluation); it rounds differently, and the
+        # null space's basis (many zero singular values) turns with the last digits.
+        jac = self._compiled_constraints(touching)[1] if compiled else jax.jacfwd(self._constraints(touching))
+        G = np.asarray(jac(jnp.asarray(x)))
         _, s, vt = np.linalg.svd(G)
         rank = int(np.sum(s > 1e-8 * s[0]))
         return vt[rank:].T
+
+    def _compiled_constraints(self, touching):
+        """`_constraints(touching)` and its Jacobian, compiled once per set of slots."""
+        cache = self.__dict__.setdefault("_compiled", {})
+        key = tuple(int(i) for i in touching)
+        if key not in cache:
+            g = self._constraints(np.asarray(key, int))
+            cache[key] = (jax.jit(g), jax.jit(jax.jacfwd(g)))
+        return cache[key]
 
     def _constraints(self, touching):
         """The constraint values of a section vector that `tangent_basis` keeps: the joints'
@@ -458,8 +475,7 @@ class BipedStrideMap:
         (`_events.HOLD_RESIDUAL`) from h of about 1e-5. A real disturbance (a push) keeps
         them; so do the FD and return-map checks of `newtonjax stability`, through this."""
         touching = self.touching_slots(ref, touch) if contacts else np.zeros(0, int)
-        g = jax.jit(self._constraints(touching))
-        jac = jax.jit(jax.jacfwd(g))
+        g, jac = self._compiled_constraints(touching)
         target = np.asarray(g(jnp.asarray(ref)))
         y = np.asarray(x, float)
         for _ in range(iters):

@@ -120,7 +120,7 @@ def tune(objective: Objective, space: ParamSpace, params0=None, *, solver: str =
          stages: Sequence[Stage] | None = None, max_steps: int = 20, rtol: float = 1e-5, atol: float = 1e-6,
          autodiff: str = "bwd", progress: bool | Callable[[dict], None] = True,
          key_metrics: Sequence[str] = (), history_path=None, resume=None, max_rejections: int = 20,
-         simplex: float | None = None) -> TuneResult:
+         simplex: float | None = None, host_terms: Sequence[Callable] = ()) -> TuneResult:
     """Tune the parameters `space` names to minimise `objective`.
 
     **Arguments:**
@@ -147,6 +147,10 @@ def tune(objective: Objective, space: ParamSpace, params0=None, *, solver: str =
     - `simplex`: Nelder-Mead's initial simplex, one step of this size along each
         unconstrained coordinate (default None: optimistix's, 5% of each coordinate plus
         2.5e-4). 0.3-1 moves a parameter by a sizeable part of its bounds.
+    - `host_terms`: loss terms computed on the host from the parameters (`term(params) ->
+        float`, with a `name`; e.g. `ReturnProbe`), added to every evaluation's loss and
+        recorded as metrics, from the stage a term's `from_stage` attribute names (default
+        0: every stage). They have no derivative: Nelder-Mead only.
 
     **Returns:** a `TuneResult`.
     """
@@ -154,6 +158,10 @@ def tune(objective: Objective, space: ParamSpace, params0=None, *, solver: str =
         raise ValueError(f"solver must be one of {SOLVERS}, not {solver!r}")
     if autodiff not in ("bwd", "fwd"):
         raise ValueError(f"autodiff must be 'bwd' or 'fwd', not {autodiff!r}")
+    host_terms = tuple(host_terms)
+    if host_terms and solver != "nelder_mead":
+        raise ValueError(f"host_terms ({', '.join(t.name for t in host_terms)}) have no derivative: "
+                         f"use solver 'nelder_mead', not {solver!r}")
     if stages is None:
         stages = (Stage(1 if objective.scenario is None else objective.scenario.n_steps, max_steps),)
     stages = tuple(stages)
@@ -181,7 +189,8 @@ def tune(objective: Objective, space: ParamSpace, params0=None, *, solver: str =
         stage = stages[s_index]
         obj = objective.with_steps(stage.n_steps)
         out = _run_stage(obj, space, z, solver, stage, s_index, iteration, rtol, atol, autodiff, report,
-                         history, history_path, max_rejections, t_start, simplex)
+                         history, history_path, max_rejections, t_start, simplex,
+                         tuple(t for t in host_terms if s_index >= getattr(t, "from_stage", 0)))
         z, iteration, evals, reason, best = out
         evaluations += evals
         if reason not in ("converged", "iterations used", "loss below advance_below"):
@@ -220,12 +229,32 @@ class _Fn(eqx.Module):
 _LOSS = eqx.filter_jit(lambda o, p: o.loss(p))
 
 
-def evaluate_loss(objective, params):
+def evaluate_loss(objective, params, host_terms=()):
     """`objective.loss(params)` as one compiled program of its own, the same one whoever asks:
     `tune`'s Nelder-Mead (through `_HostEvaluated`) and `newtonjax tune`'s before/after
     summary, so that a loss recorded in the history is the loss the tuned parameters score
-    when evaluated again."""
-    return _LOSS(objective, params)
+    when evaluated again.
+
+    `host_terms`: callables `term(params) -> float` run on the host (no derivative; e.g.
+    `tuning.ReturnProbe`), added to the loss, each also recorded as a metric under its
+    `name`."""
+    loss, aux = _LOSS(objective, params)
+    if not host_terms:
+        return loss, aux
+    metrics = dict(aux["metrics"])
+    for term in host_terms:
+        v = jnp.asarray(term(params), loss.dtype)
+        metrics[term.name] = v
+        loss = loss + v
+    loss = jnp.where(jnp.isfinite(loss), loss, jnp.inf)
+    return loss, {**aux, "loss": loss, "metrics": metrics}
+
+
+class _Calls:
+    """A counter of host evaluations (hashed by identity: a static field)."""
+
+    def __init__(self):
+        self.n = 0
 
 
 class _HostEvaluated(eqx.Module):
@@ -239,16 +268,24 @@ class _HostEvaluated(eqx.Module):
     the standalone program instead."""
 
     fn: _Fn
+    host_terms: tuple = eqx.field(static=True, default=())
+    calls: _Calls = eqx.field(static=True, default_factory=lambda: _Calls())
 
     def __call__(self, z, args):
         shape = jax.eval_shape(lambda y: self.fn(y, args), z)
+        if self.host_terms:
+            loss_s, aux_s = shape
+            metric_s = {**aux_s["metrics"], **{t.name: loss_s for t in self.host_terms}}
+            shape = (loss_s, {**aux_s, "metrics": metric_s})
         # The function's arrays go in as operands (inside the solver's step they are
         # tracers), the rest is put back around them on the host.
         dynamic, static = eqx.partition(self.fn, eqx.is_array)
+        host_terms, calls = self.host_terms, self.calls
 
         def host(y, arrays):
+            calls.n += 1
             fn = eqx.combine(jax.tree.map(jnp.asarray, arrays), static)
-            out = evaluate_loss(fn.objective, fn.space.params(jnp.asarray(y)))
+            out = evaluate_loss(fn.objective, fn.space.params(jnp.asarray(y)), host_terms)
             return jax.tree.map(lambda v, s: np.asarray(v, dtype=s.dtype).reshape(s.shape), out, shape)
         return jax.pure_callback(host, shape, z, dynamic, vmap_method="sequential")
 
@@ -311,7 +348,7 @@ def _nm_consistent(state):
 
 
 def _run_stage(obj, space, z, solver_name, stage, s_index, iteration, rtol, atol, autodiff, report, history,
-               history_path, max_rejections, t_start, simplex=None):
+               history_path, max_rejections, t_start, simplex=None, host_terms=()):
     """One horizon stage. Returns `(z, next iteration, evaluations, reason, best entry)`."""
     horizon = 0.0 if obj.scenario is None else obj.scenario.seconds
     evals = 0
@@ -344,7 +381,7 @@ def _run_stage(obj, space, z, solver_name, stage, s_index, iteration, rtol, atol
     use_residuals = solver_name == "lm"
     fn = _Fn(obj, space, use_residuals)
     if solver_name == "nelder_mead":
-        fn = _HostEvaluated(fn)
+        fn = _HostEvaluated(fn, host_terms)
     if autodiff == "fwd" and solver_name in ("bfgs", "lm"):
         fn = _ForwardJacobian(fn)
     solver = _solver(solver_name, rtol, atol, simplex)
@@ -366,8 +403,9 @@ def _run_stage(obj, space, z, solver_name, stage, s_index, iteration, rtol, atol
         if solver_name == "nelder_mead":
             state = _nm_consistent(state)
             z_new = state.best[1]
-            n_eval = (space.size + 1) if k == 0 else 2 + (space.size + 1) * int(state.stats.n_shrink)
-            evals += n_eval
+            # Counted as they run: optimistix's step evaluates two points, then the whole
+            # simplex again when it shrinks (`state.stats` counts shrinks cumulatively).
+            evals = fn.calls.n
             f_best, z_best, _ = state.best  # made consistent by `_nm_consistent`
             loss, gnorm = float(f_best), float("nan")
             accepted = True
