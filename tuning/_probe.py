@@ -54,14 +54,14 @@ class ReturnProbe:
     name: str = "return_probe"
 
     def __post_init__(self):
-        for field, ok, want in (("dt", self.dt > 0, "positive"), ("strides", self.strides >= 1, "at least 1"),
-                                ("directions", self.directions >= 1, "at least 1"),
-                                ("perturb", self.perturb > 0, "positive"),
-                                ("max_stride", round(self.max_stride / self.dt) > MIN_STRIDE_STEPS,
-                                 f"more than {MIN_STRIDE_STEPS} steps of dt"),
-                                ("cap", self.cap > 0, "positive"), ("seed", self.seed >= 0, "0 or more"),
-                                ("from_stage", self.from_stage >= 0, "0 or more"), ("side", self.side in ("right", "left"),
-                                                                    "'right' or 'left'")):
+        checks = (("dt", self.dt > 0, "positive"), ("strides", self.strides >= 1, "at least 1"),
+                  ("directions", self.directions >= 1, "at least 1"), ("perturb", self.perturb > 0, "positive"),
+                  ("max_stride", round(self.max_stride / self.dt) > MIN_STRIDE_STEPS,
+                   f"more than {MIN_STRIDE_STEPS} steps of dt"),
+                  ("cap", self.cap > 0, "positive"), ("seed", self.seed >= 0, "0 or more"),
+                  ("from_stage", self.from_stage >= 0, "0 or more"),
+                  ("side", self.side in ("right", "left"), "'right' or 'left'"))
+        for field, ok, want in checks:
             if not ok:
                 raise ValueError(f"ReturnProbe: {field} must be {want}, got {getattr(self, field)!r}")
         self._map = None
