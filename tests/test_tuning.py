@@ -604,8 +604,9 @@ class _Bump:
 
 def test_host_terms_are_added_to_every_nelder_mead_loss_and_recorded():
     # Rosenbrock's minimum is at a = 1; the bump adds up to 3 near a = 0.5. Every history
-    # entry's loss is the objective's plus the bump at its parameters, the bump is among its
-    # metrics, and `evaluate_loss` with the same terms gives the same loss again.
+    # entry's loss is the objective's plus the bump at its parameters, its metrics are its
+    # own parameters' (until 2026-12-21 they were the last vertex tried's), and
+    # `evaluate_loss` with the same terms gives the same loss again.
     from tuning._tune import evaluate_loss
 
     bump = _Bump()
@@ -617,7 +618,7 @@ def test_host_terms_are_added_to_every_nelder_mead_loss_and_recorded():
     for e in res.history[1:]:
         p = SPACE2.params(jnp.asarray(e["z"]))
         plain = float(evaluate_loss(Rosenbrock(bowl=True), p)[0])
-        assert "bump" in e["metrics"]  # (Nelder-Mead's metrics are those of the last vertex tried)
+        assert e["metrics"]["bump"] == pytest.approx(bump(p), rel=1e-12)  # the entry's own metrics
         assert e["loss"] == pytest.approx(plain + bump(p), rel=1e-12)
         assert e["loss"] == float(evaluate_loss(Rosenbrock(bowl=True), p, (bump,))[0])
     assert any(e["metrics"]["bump"] > 1e-3 for e in res.history[1:])  # the term did something
@@ -632,8 +633,7 @@ def test_host_terms_are_added_to_every_nelder_mead_loss_and_recorded():
     for e in res.history[1:]:
         p = SPACE2.params(jnp.asarray(e["z"]))
         plain = float(evaluate_loss(Rosenbrock(bowl=True), p)[0])
-        if not e["start"]:  # (a stage's first entry records no metrics)
-            assert ("bump" in e["metrics"]) == (e["stage"] == 1)
+        assert ("bump" in e["metrics"]) == (e["stage"] == 1)
         assert e["loss"] == pytest.approx(plain + (bump(p) if e["stage"] == 1 else 0.0), rel=1e-12)
 
 

@@ -251,10 +251,16 @@ def evaluate_loss(objective, params, host_terms=()):
 
 
 class _Calls:
-    """A counter of host evaluations (hashed by identity: a static field)."""
+    """The host evaluations so far: their number `n` and each one's aux by the bytes of its
+    `z` (`aux_at`), so that a Nelder-Mead history entry carries the metrics of its own
+    parameters. Hashed by identity: a static field."""
 
     def __init__(self):
         self.n = 0
+        self.aux = {}
+
+    def aux_at(self, z):
+        return self.aux.get(np.asarray(z, float).tobytes())
 
 
 class _HostEvaluated(eqx.Module):
@@ -286,7 +292,9 @@ class _HostEvaluated(eqx.Module):
             calls.n += 1
             fn = eqx.combine(jax.tree.map(jnp.asarray, arrays), static)
             out = evaluate_loss(fn.objective, fn.space.params(jnp.asarray(y)), host_terms)
-            return jax.tree.map(lambda v, s: np.asarray(v, dtype=s.dtype).reshape(s.shape), out, shape)
+            out = jax.tree.map(lambda v, s: np.asarray(v, dtype=s.dtype).reshape(s.shape), out, shape)
+            calls.aux[np.asarray(y, float).tobytes()] = out[1]
+            return out
         return jax.pure_callback(host, shape, z, dynamic, vmap_method="sequential")
 
 
@@ -409,7 +417,7 @@ def _run_stage(obj, space, z, solver_name, stage, s_index, iteration, rtol, atol
             f_best, z_best, _ = state.best  # made consistent by `_nm_consistent`
             loss, gnorm = float(f_best), float("nan")
             accepted = True
-            aux = state.aux if k > 0 else None  # the metrics of the last vertex tried
+            aux = fn.calls.aux_at(z_best)  # the best vertex's own metrics
             z_rec = z_best
         else:
             evals += 1
