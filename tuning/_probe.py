@@ -81,8 +81,7 @@ class ReturnProbe:
         touch-down or the walk never reaches the sampled one)."""
         params = jax.tree.map(lambda v: jnp.asarray(v, float), params)
         smap = self._smap(params)
-        smap.params = params
-        tmpl, found = smap.find_template(self.strides)
+        tmpl, found = smap.find_template(self.strides, params)
         if not found:
             return np.full(self.directions, self.cap)
         x = np.asarray(smap.section(tmpl))

@@ -345,6 +345,7 @@ class BipedStrideMap:
         self.model = program.model
         self.side, self.n_max, self.min_steps, self.pushes = side, int(n_max), int(min_steps), tuple(pushes)
         self.min_air = float(min_air)  # s the foot is off the ground before a touch-down counts
+        self._compiled = {}  # `_compiled_constraints`, by the set of touching slots
         self.slots = _foot_slots(self.model, side)
         self.foot = self.model.body_index(f"{side}_foot")
 
@@ -376,13 +377,14 @@ class BipedStrideMap:
         (_, found, hit, t_td, _), _ = jax.lax.scan(body, init, jnp.arange(n_max))
         return hit, found, t_td
 
-    def find_template(self, n_strides: int = 1):
-        """Run the walk from its initial state to the `n_strides`-th touch-down of the foot;
-        returns `(template state, found)`."""
-        st = self.program.init_state(self.params)
+    def find_template(self, n_strides: int = 1, params=None):
+        """Run the walk (with `params`, default the map's own) from its initial state to the
+        `n_strides`-th touch-down of the foot; returns `(template state, found)`."""
+        params = self.params if params is None else params
+        st = self.program.init_state(params)
         found = True
         for k in range(n_strides):
-            st, f, t_td = eqx.filter_jit(self._scan_to_touchdown)(st, self.params, self.n_max,
+            st, f, t_td = eqx.filter_jit(self._scan_to_touchdown)(st, params, self.n_max,
                                                                   1 if k == 0 else self.min_steps)
             found = found and bool(f)
         self.template, self.template_touchdown = st, t_td
@@ -440,12 +442,11 @@ class BipedStrideMap:
 
     def _compiled_constraints(self, touching):
         """`_constraints(touching)` and its Jacobian, compiled once per set of slots."""
-        cache = self.__dict__.setdefault("_compiled", {})
         key = tuple(int(i) for i in touching)
-        if key not in cache:
+        if key not in self._compiled:
             g = self._constraints(np.asarray(key, int))
-            cache[key] = (jax.jit(g), jax.jit(jax.jacfwd(g)))
-        return cache[key]
+            self._compiled[key] = (jax.jit(g), jax.jit(jax.jacfwd(g)))
+        return self._compiled[key]
 
     def _constraints(self, touching):
         """The constraint values of a section vector that `tangent_basis` keeps: the joints'
