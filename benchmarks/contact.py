@@ -20,7 +20,9 @@ and max) of `--repeats` calls after compilation.
    sole corners and a floor plane through the lowest corner (it collapses onto the floor);
    and, to separate the fixed cost of the contact stage from that of active contacts and
    impacts, the same 8 points with the floor 10 km below (every contact stays off: a
-   5 s fall is 123 m).
+   5 s fall is 123 m). The soles scene runs twice: with the default `touchdown = "finish"`
+   (after an impact the rest of the step is solved on its own), and with `"end"` (the
+   step ends at the touch-down); the target is read on the first.
 
 Run from the repository root:
 
@@ -359,7 +361,9 @@ def main(argv=None):
     # 2. The tree: contact-free step vs the same tree with 8 sole points (ratios over no contact).
     free, on_floor, out_of_reach = tree_specs()
     n = steps(2.0 if args.quick else 5.0)
-    cases = {"no contact": free, "8 points, floor out of reach": out_of_reach, "8 points, soles on floor": on_floor}
+    ends = dataclasses.replace(on_floor, name="tree9_soles_on_floor_end", touchdown="end")
+    cases = {"no contact": free, "8 points, floor out of reach": out_of_reach, "8 points, soles on floor": on_floor,
+             "8 points, soles on floor, touchdown end": ends}
     models = {label: nj.build_model(spec) for label, spec in cases.items()}
     timers = {label: newtonjax_timer(m, n) for label, m in models.items()}
     timed = time_interleaved(timers, n, repeats, peer="no contact")
@@ -368,7 +372,7 @@ def main(argv=None):
         model, traj = models[label], timers[label].traj()
         offset = spec.terrain[0].offset if spec.terrain else 0.0
         diag = contact_diagnostics(model, traj, offset)
-        if spec is on_floor:
+        if spec in (on_floor, ends):
             torso_z = np.asarray(traj.pos[:, 0, 2]) - offset
             below = np.nonzero(torso_z < 0)[0]
             feet = [i for i, b in enumerate(spec.bodies) if b.contact_points is not None]
@@ -432,6 +436,9 @@ def main(argv=None):
               f"| {r.get('unsettled_steps', '')} |")
     print(f"\ntarget: {verdict['target']}: {verdict['ratio']:.2f}x [{verdict['ratio_min']:.2f}, "
           f"{verdict['ratio_max']:.2f}] -> {'MET' if verdict['meets'] else 'NOT MET'}")
+    e = tree_rows["8 points, soles on floor, touchdown end"]
+    print(f"  with touchdown = \"end\": {e['ratio_vs_no_contact']:.2f}x [{e['ratio_vs_no_contact_min']:.2f}, "
+          f"{e['ratio_vs_no_contact_max']:.2f}]")
     print("\nWhat the timed newtonjax rollouts did (a pulling contact: normal force < "
           f"-{FORCE_TOL:g} N; energy: passive physics with inelastic contact should never gain any):\n")
     print("| scene | finite | max KKT residual | max joint error (m) | lowest contact point (mm) "
@@ -447,11 +454,14 @@ def main(argv=None):
         print(f"| {r['scene']} | {r['finite']} | {r['max_residual']:.2e} | {r['max_constraint_error']:.2e} "
               f"| {lowest} | {fmin} | {pulling} | {unsettled} "
               f"| {r['energy_above_initial_J']:.3g} | {r['max_energy_gain_per_step_J']:.3g} |")
-    below = on["torso_below_floor_from_t"]
-    print(f"\nsoles on floor: the deepest sole corner at t = {on['min_feature_height_t']:.3f} s; the feet slide "
-          f"{', '.join(f'{v:.3f}' for v in on['feet_horizontal_travel_m'])} m (friction 0.8); the torso COM reaches "
-          f"{on['torso_min_height_m']:.3f} m" + ("" if below is None else f", below the floor from t = {below:.3f} s")
-          + " (only the feet have contact points: the rest of the figure may fall through the floor)")
+    for label in ("8 points, soles on floor", "8 points, soles on floor, touchdown end"):
+        on = tree_rows[label]
+        below = on["torso_below_floor_from_t"]
+        print(f"\n{label[10:]}: the deepest sole corner at t = {on['min_feature_height_t']:.3f} s; the feet slide "
+              f"{', '.join(f'{v:.3f}' for v in on['feet_horizontal_travel_m'])} m (friction 0.8); the torso COM "
+              f"reaches {on['torso_min_height_m']:.3f} m"
+              + ("" if below is None else f", below the floor from t = {below:.3f} s")
+              + " (only the feet have contact points: the rest of the figure may fall through the floor)")
     for r in list(rows) + list(tree_rows.values()):
         if r.get("finite") is False:
             print(f"WARNING: newtonjax {r['scene']} produced non-finite positions", file=sys.stderr)

@@ -51,6 +51,7 @@ from newtonjax._animate import frame_indices, plot_gait_summary
 from newtonjax._kinematics import BodyState, kinematics
 from newtonjax._output import check_writable, save_json
 from newtonjax._run import DivergenceError, _chunk_size, _diagnose
+from newtonjax._spec import TOUCHDOWN_MODES
 
 from . import walking
 from ._algorithm import MAX_JOINT_ERROR, MAX_SPEED, MAX_SPIN
@@ -207,19 +208,25 @@ def check_stairs(stairs) -> dict | None:
 _SETUPS: dict = {}
 
 
-def setup(stairs=None, algorithm: str = "walk"):
-    """`(model, program)` for flat ground or a staircase, built once per process."""
+def setup(stairs=None, algorithm: str = "walk", touchdown: str = "finish"):
+    """`(model, program)` for flat ground or a staircase, built once per process.
+    `touchdown`: the model's `ModelSpec.touchdown` ("finish", the model file's, or "end")."""
     if algorithm not in ALGORITHMS:
         raise ValueError(f"algorithm must be one of {', '.join(map(repr, ALGORITHMS))}, not {algorithm!r}")
+    if touchdown not in TOUCHDOWN_MODES:
+        raise ValueError(f"touchdown must be one of {', '.join(map(repr, TOUCHDOWN_MODES))}, not {touchdown!r}")
     stairs = check_stairs(stairs)
-    key = (tuple(sorted(stairs.items())) if stairs else None, algorithm)
+    key = (tuple(sorted(stairs.items())) if stairs else None, algorithm, touchdown)
     if key not in _SETUPS:
-        if stairs is None:
+        if stairs is None and touchdown == "finish":
             model = nj.load_model("biped")
+        elif stairs is None:
+            model = nj.build_model(dataclasses.replace(nj.load_model_spec(nj.example_path("biped")),
+                                                       touchdown=touchdown))
         else:
             from newtonjax.models._biped import biped_spec
 
-            model = nj.build_model(biped_spec(stairs=stairs))
+            model = nj.build_model(dataclasses.replace(biped_spec(stairs=stairs), touchdown=touchdown))
         program = _ALGORITHMS[algorithm][0](model)
         _SETUPS[key] = (model, program)
     return _SETUPS[key]
@@ -585,7 +592,7 @@ def _name_table(names: Sequence[Sequence[str]]) -> np.ndarray:
 def run_walk(seconds: float = 20.0, params=None, out=None, pushes: Sequence = (), stairs=None, dt: float = 1e-3,
              progress: bool = True, animate: bool = True, force: bool = False, *, algorithm: str = "walk",
              chunk: int = CHUNK_STEPS, fps: float = 25, animation_seconds: float | None = None,
-             report: bool | None = None):
+             report: bool | None = None, touchdown: str = "finish"):
     """Run the biped's walking (or climbing) algorithm and write its outputs.
 
     **Arguments:**
@@ -605,6 +612,8 @@ def run_walk(seconds: float = 20.0, params=None, out=None, pushes: Sequence = ()
         (`route_program`: walk to the stairs, climb them, walk on along the landing; the
         hand-overs decided by the world state).
     - `chunk`: steps per compiled chunk; `fps`, `animation_seconds`: of the animation.
+    - `touchdown`: "finish" (the default) or "end": what a step does after a touch-down's
+        impact (`setup`, `ModelSpec.touchdown`).
 
     **Returns:** `(traj, machine, metrics)`: the `Trajectory`, the machine states (T,
     n_machines) and the `gait_metrics` dict (with `algorithm`, `stairs`, `params` added).
@@ -630,7 +639,7 @@ def run_walk(seconds: float = 20.0, params=None, out=None, pushes: Sequence = ()
     fault_path = pathlib.Path(out) / "fault.npz" if out is not None else None
     for path in [*files.values(), *([fault_path] if fault_path else [])]:  # refuse before the work, not after it
         check_writable(path, force)
-    model, program = setup(stairs, algorithm)
+    model, program = setup(stairs, algorithm, touchdown)
     pushes = check_pushes(pushes, model)
     names = {mm.name: tuple(mm.states) for mm in program.machines}
     first = next(iter(names.values())) if names else ()
@@ -654,7 +663,7 @@ def run_walk(seconds: float = 20.0, params=None, out=None, pushes: Sequence = ()
     metrics = gait_metrics(model, traj, machine, names, stats["wall_time"], run_time=stats["run_time"],
                            compile_time=stats["compile_time"], pushes=pushes,
                            fall_height=getattr(params, "fall_height", getattr(getattr(params, "walk", None), "fall_height", None)))
-    metrics.update(algorithm=algorithm, program=_ALGORITHMS[algorithm][0].__name__,
+    metrics.update(algorithm=algorithm, program=_ALGORITHMS[algorithm][0].__name__, touchdown=model.touchdown,
                    model=model.name, stairs=stairs, chunk=stats["chunk"], params=params_to_dict(params),
                    seconds_requested=n_steps * dt, diverged=diverged is not None,
                    divergence=str(diverged) if diverged is not None else None,

@@ -49,6 +49,8 @@ def dumps_model_spec(spec: ModelSpec) -> str:
     put("name", spec.name)
     put("gravity", spec.gravity)
     put("baumgarte_time", spec.baumgarte_time)
+    if spec.touchdown != "finish":
+        put("touchdown", spec.touchdown)
     if spec.max_contacts is not None:
         out.append(f"max_contacts = {int(spec.max_contacts)}")  # an integer, not a float
     if spec.contact_exclude:

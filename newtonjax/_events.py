@@ -9,7 +9,10 @@ The step (DESIGN.md section 5):
 3. resolve the impact with impulse-momentum equations (the same rows, with velocity jumps
    and impulses: `assemble(..., impulse=True)`), restitution per contact, simultaneous
    touch-downs together, friction inside the cone,
-4. and finish the step from there.
+4. and finish the step from there (`touchdown = "finish"` in the model file, the
+   default), or (`"end"`) end the step at the touch-down, the next step longer by the
+   rest so that it ends on the time grid; only an impact at the step's start (a whole
+   step left) then has the rest solved and taken at once.
 """
 
 from __future__ import annotations
@@ -38,6 +41,10 @@ BOUNCE_SPEED = 1e-3
 # A pass whose HOLD contacts leave a larger residual (m/s^2 on the rows) than this could
 # not be held by the figure's torques: its HOLDs release.
 HOLD_RESIDUAL = 1e-5
+# After a touch-down's impact the rest of the step is solved and taken only if it is at
+# least this fraction of the rollout's step long (an impact at the step's start); a shorter
+# rest ends the step at the touch-down (`contact_step`).
+REST_MIN = 0.999
 
 
 def _contact_forces(model, layout, x):
@@ -286,15 +293,27 @@ def _retry(model, state, dist=None):
     return eqx.tree_at(lambda s: s.contact_mode, state, mode)
 
 
-def contact_step(model, equations, state, params, dt, on_impact=None):
-    """One semi-implicit Euler step with contact. Returns (bodies, mode, sdir, sol, inst, events,
-    control), `inst` the kinematics at the start of the step, `control` the switchable part of
-    the state the step ended with (`_control_part`).
+def contact_step(model, equations, state, params, dt, on_impact=None, grid_dt=None):
+    """One semi-implicit Euler step of `dt` with contact. Returns (bodies, mode, sdir, sol,
+    inst, events, control, span): `inst` the kinematics at the start of the step, `control`
+    the switchable part of the state the step ended with (`_control_part`), `span` the time
+    the step covered.
+
+    After a touch-down's impact, with `model.touchdown` "finish" (the default) the rest of
+    the step is solved on its own and taken. With "end" it is only if it is about a whole
+    `grid_dt` (the rollout's step; default `dt`) long (`REST_MIN`): an impact at the start
+    of the step. Otherwise the step ends at the touch-down (`span` < `dt`) and the caller
+    lengthens the next step by the rest. Velocity-level rows stop every
+    velocity error within the step they are solved for, so over a rest of a few
+    microseconds the forces would grow as 1 / its length; and a crossing during a rest
+    solved on its own would go unseen, its penetration pushed out later by the rows'
+    position correction, which adds energy.
 
     `on_impact(state, hits) -> state`, if given, runs at the isolated time of a touch-down,
     right after the impact (`hits`: the contacts that struck); what it switches (equations,
-    the control state) governs the rest of the step. It must keep the state's structure.
+    the control state) governs the motion after. It must keep the state's structure.
     """
+    grid_dt = dt if grid_dt is None else grid_dt
     # Every HOLD is retried as STICK first: the point may push again.
     state = _retry(model, state)
     sol, inst0, geom0, mode, sdir, settled = solve_contacts(model, equations, state, params, dt)
@@ -312,7 +331,7 @@ def contact_step(model, equations, state, params, dt, on_impact=None):
 
     def no_event(_):
         return (end, mode, sdir, sol, jnp.zeros(model.n_contacts, bool), jnp.ones(model.n_contacts), settled,
-                _control_part(state))
+                _control_part(state), jnp.asarray(dt, float))
 
     def event(_):
         s = jnp.where(immediate, 0.0, _isolate(model, b0, sol.acc, dt, crossing, g0))
@@ -326,24 +345,38 @@ def contact_step(model, equations, state, params, dt, on_impact=None):
         impact_mode = jnp.where(hits, STICK, state.contact_mode)
         vn_target = jnp.where(hits, -geom.e * vn, 0.0)  # contacts already on stay on
         st_imp = eqx.tree_at(lambda st: st.contact_mode, st_mid, impact_mode)
-        isol, _, _, imode, isdir, _ = solve_contacts(model, equations, st_imp, params, dt, impulse=True, vn_target=vn_target)
+        isol, _, _, imode, isdir, isettled = solve_contacts(model, equations, st_imp, params, dt, impulse=True,
+                                                            vn_target=vn_target)
         dv = isol.acc
         after = BodyState(mid.pos, mid.quat, mid.vel + dv[:, :3], mid.omega + dv[:, 3:])
         bounce = hits & (geom.e * jnp.abs(vn) > BOUNCE_SPEED)
         post_mode = jnp.where(bounce, OFF, imode)
-        h = jnp.maximum((1.0 - s_star) * dt, 1e-6 * dt)
         st_after = eqx.tree_at(lambda st: (st.bodies, st.t, st.contact_mode, st.contact_dir),
                                st_mid, (after, st_mid.t, post_mode, isdir))
         if on_impact is not None:
-            st_after = _retry(model, on_impact(st_after, hits), geom.dist)
-        rsol, _, _, rmode, rsdir, rsettled = solve_contacts(model, equations, st_after, params, h)
-        final = advance(model, after, rsol.acc, h)
-        return final, rmode, rsdir, rsol, hits, jnp.where(hits, s_star, 1.0), rsettled, _control_part(st_after)
+            st_after = on_impact(st_after, hits)
+        frac = jnp.where(hits, s_star, 1.0)
+        rest = (1.0 - s_star) * dt
 
-    bodies, mode, sdir, sol, touchdown, frac, settled, control = jax.lax.cond(any_event, event, no_event, None)
+        def finish(_):  # the rest of the step, solved on its own
+            h = jnp.maximum(rest, 1e-6 * dt)
+            st_rest = _retry(model, st_after, geom.dist)
+            rsol, _, _, rmode, rsdir, rsettled = solve_contacts(model, equations, st_rest, params, h)
+            return (advance(model, after, rsol.acc, h), rmode, rsdir, rsol, hits, frac, rsettled,
+                    _control_part(st_rest), jnp.asarray(dt, float))
+
+        def stop(_):  # the step ends at the touch-down
+            return (after, post_mode, isdir, sol, hits, frac, settled & isettled, _control_part(st_after),
+                    s_star * dt)
+
+        if model.touchdown == "finish":
+            return finish(None)
+        return jax.lax.cond(rest >= REST_MIN * grid_dt, finish, stop, None)
+
+    bodies, mode, sdir, sol, touchdown, frac, settled, control, span = jax.lax.cond(any_event, event, no_event, None)
     released = (state.contact_mode != OFF) & (mode == OFF)
     events = dict(touchdown=touchdown, touchdown_time=state.t + frac * dt, release=released, settled=settled)
-    return bodies, mode, sdir, sol, inst0, events, control
+    return bodies, mode, sdir, sol, inst0, events, control, span
 
 
 def event_log(model, traj, equations=None) -> list[dict]:

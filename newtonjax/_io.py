@@ -28,7 +28,7 @@ __all__ = ["load_model_spec", "loads_model_spec", "dump_model_spec", "dumps_mode
 DEFAULT_DENSITY = 1000.0  # kg/m^3, water: the density of a body that gives none
 _REQUIRED = object()
 
-_TOP_KEYS = ("name", "gravity", "baumgarte_time", "max_contacts", "contact_exclude", "bodies",
+_TOP_KEYS = ("name", "gravity", "baumgarte_time", "touchdown", "max_contacts", "contact_exclude", "bodies",
              "joints", "springs", "terrain")
 _BODY_KEYS = ("name", "mass", "inertia", "position", "orientation", "velocity",
               "angular_velocity", "shape", "density", "contact", "contact_points",
@@ -456,7 +456,7 @@ def loads_model_spec(text: str, source: str = "<string>") -> ModelSpec:
         gravity=top.vector("gravity", 3, np.array([0.0, 0.0, -9.81])),
         baumgarte_time=top.number("baumgarte_time", 0.01), terrain=tuple(terrain),
         contact_exclude=_read_exclude(top), max_contacts=top.integer("max_contacts", None),
-        source=source)
+        touchdown=top.string("touchdown", "finish"), source=source)
 
     def find_line(table, index, field):
         # A staircase is one entry in the file but several in the spec.

@@ -152,6 +152,7 @@ class Model(eqx.Module):
     edge_half: Float[Array, "n_edges 3"]  # half extents of the body's box
     edge_friction: Float[Array, " n_edges"]
     edge_restitution: Float[Array, " n_edges"]
+    touchdown: str = eqx.field(static=True, default="finish")  # `ModelSpec.touchdown`
 
     @property
     def n_bodies(self) -> int:
@@ -334,4 +335,5 @@ def build_model(spec: ModelSpec) -> Model:
         edge_half=arr([r[3] for r in edges], (-1, 3)),
         edge_friction=arr([r[4] for r in edges], (-1,)),
         edge_restitution=arr([r[5] for r in edges], (-1,)),
+        touchdown=spec.touchdown,
     )

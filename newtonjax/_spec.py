@@ -18,6 +18,8 @@ SHAPE_KINDS = ("box", "sphere", "capsule", "cylinder", "mesh")
 TERRAIN_KINDS = ("plane", "box", "stairs")
 # Where a body's contact geometry can come from besides explicit points.
 CONTACT_KINDS = ("shape",)
+# After a touch-down's impact, a contact step is finished from there, or ends there (`contact_step`).
+TOUCHDOWN_MODES = ("finish", "end")
 
 # Degrees of freedom of each joint kind (DESIGN.md section 2).
 JOINT_DOF = {"spherical": 3, "revolute": 1, "universal": 2, "prismatic": 1, "fixed": 0}
@@ -165,4 +167,7 @@ class ModelSpec:
     contact_exclude: tuple[tuple[str, str], ...] = ()
     # Contact slots, fixed at build time; None: one per contact feature.
     max_contacts: int | None = None
+    # What a step does after a touch-down's impact (`TOUCHDOWN_MODES`, `contact_step`):
+    # "finish" the step from there, or "end" it there and lengthen the next one.
+    touchdown: str = "finish"
     source: str | None = None  # file the spec was read from, for error messages

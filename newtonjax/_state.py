@@ -43,6 +43,9 @@ class State(eqx.Module):
     # A deliberate disturbance (a push): force on each body's COM, world axes, N. Zero
     # unless a caller sets it; recorded so it is never hidden (issue 5's --push).
     external_force: Float[Array, "n_bodies 3"] = None
+    # Time from `t` to the end of the step that a touch-down cut short (0 on the time grid):
+    # the next step covers it (`step`).
+    t_gap: Float[Array, ""] = None
 
 
 def init_state(model: Model, equations: Equations | None = None, *, active: Iterable[str] = (),
@@ -84,6 +87,7 @@ def init_state(model: Model, equations: Equations | None = None, *, active: Iter
         contact_hold=jnp.zeros(model.n_contacts, bool),
         contact_lift=jnp.zeros(model.n_contacts, bool),
         external_force=jnp.zeros((model.n_bodies, 3)),
+        t_gap=jnp.zeros(()),
         slot_weight=jnp.asarray(np.array([0.0 if w is None else w for w in
                                           (eqs.loose or (None,) * len(eqs.slots))], float)),
     )

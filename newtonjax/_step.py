@@ -84,12 +84,15 @@ def step(model: Model, state: State, dt, *, equations: Equations | None = None, 
 
     **Arguments:**
     - `model`, `state`: what is simulated and where it is.
-    - `dt`: step size (s).
+    - `dt`: step size (s). With contact and the model's `touchdown = "end"`, a step in which a
+      contact touches down ends at the touch-down (`new_state.t` short of `state.t + dt`),
+      and the next step is longer by what it left (`State.t_gap`), so that it ends on the
+      time grid.
     - `equations`: the equation table (default: none, physics alone).
     - `params`: a pytree handed to equation callbacks (`inst.params`).
     - `integrator`: "euler" (semi-implicit, default) or "rk4".
     - `on_impact`: optional `on_impact(state, hits) -> state` run at the isolated time of a
-      touch-down, after the impact, before the rest of the step (how a control algorithm acts
+      touch-down, after the impact, before the motion goes on (how a control algorithm acts
       at the event time); it must keep the state's structure.
 
     **Returns:** `(new_state, StepInfo)`. Jit it with `equinox.filter_jit`, or use `rollout`.
@@ -104,12 +107,22 @@ def step(model: Model, state: State, dt, *, equations: Equations | None = None, 
         if integrator != "euler":
             raise ValueError(f"model '{model.name}' has contact: it needs the 'euler' integrator "
                              f"(contacts are velocity-level hinges), not {integrator!r}")
-        bodies, mode, sdir, sol, inst, ev, ctrl = contact_step(model, equations, state, params, dt, on_impact)
+        # With touchdown "end", a step after one that ended at a touch-down (`contact_step`)
+        # is longer by what that one left, so that it ends on the time grid.
+        ends = model.touchdown == "end"
+        h = (state.t_gap if state.t_gap is not None else jnp.zeros(())) + dt if ends else dt
+        bodies, mode, sdir, sol, inst, ev, ctrl, span = contact_step(model, equations, state, params, h, on_impact, dt)
         joint_error = joint_rows(model, inst.kin)[2]
         act, active, data, cw, sw, control, hold, lift = ctrl
         state = dataclasses.replace(state, contact_mode=mode, contact_dir=sdir, actuated=act, slot_active=active,
                                     slot_data=data, cost_weight=cw, slot_weight=sw, control=control,
                                     contact_hold=hold, contact_lift=lift)
+        if ends:
+            new = dataclasses.replace(state, bodies=bodies, t=state.t + span, n_steps=state.n_steps + 1,
+                                      t_gap=h - span)
+        else:
+            span = dt
+            new = eqx.tree_at(lambda s: (s.bodies, s.t, s.n_steps), state, (bodies, state.t + dt, state.n_steps + 1))
     else:
         advance = _euler if integrator == "euler" else _rk4
         bodies, sol, system = advance(model, equations, state, params, dt)
@@ -117,9 +130,10 @@ def step(model: Model, state: State, dt, *, equations: Equations | None = None, 
         mode = state.contact_mode
         ev = dict(touchdown=jnp.zeros(0, bool), touchdown_time=jnp.zeros(0), release=jnp.zeros(0, bool),
                   settled=jnp.asarray(True))
-    new = eqx.tree_at(lambda s: (s.bodies, s.t, s.n_steps), state, (bodies, state.t + dt, state.n_steps + 1))
+        span = dt
+        new = eqx.tree_at(lambda s: (s.bodies, s.t, s.n_steps), state, (bodies, state.t + dt, state.n_steps + 1))
     if equations.events:
-        fired, times = user_events(model, equations, state, new, sol.acc, dt, params)
+        fired, times = user_events(model, equations, state, new, sol.acc, span, params)
     else:
         fired, times = jnp.zeros(0, bool), jnp.zeros(0)
     info = StepInfo(
@@ -216,7 +230,8 @@ def rollout(model: Model, state: State, n_steps: int, dt, *, equations: Equation
     - `control`: optional `control(state, params) -> state`, run before each step (how a
       control algorithm switches equations); must keep the state's structure.
 
-    **Returns:** `(final_state, Trajectory)`.
+    **Returns:** `(final_state, Trajectory)`. `traj.t` is the time of each record: a
+    multiple of `dt`, except for a step that a touch-down ended (touchdown "end", `step`).
     """
     equations = equations if equations is not None else empty_equations(model)
 

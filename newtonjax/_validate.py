@@ -12,7 +12,7 @@ from typing import Callable
 
 import numpy as np
 
-from ._spec import (CONTACT_KINDS, JOINT_DOF, JOINT_KINDS, JOINT_N_AXES, SHAPE_KINDS,
+from ._spec import (CONTACT_KINDS, JOINT_DOF, JOINT_KINDS, JOINT_N_AXES, SHAPE_KINDS, TOUCHDOWN_MODES,
                     ModelError, ModelSpec)
 from ._terrain import contact_features
 
@@ -82,6 +82,9 @@ def validate_with_lines(spec: ModelSpec, lines: LineFinder | None) -> None:
         raise top("the model needs a non-empty name", "name")
     _check_vector(spec.gravity, 3, top, "gravity")
     _check_positive(spec.baumgarte_time, top, "baumgarte_time")
+    if spec.touchdown not in TOUCHDOWN_MODES:
+        raise top(f"touchdown must be one of {', '.join(repr(m) for m in TOUCHDOWN_MODES)}, not {spec.touchdown!r}",
+                  "touchdown")
     if not spec.bodies:
         raise top("the model has no bodies; add at least one [[bodies]] entry", "bodies")
     body_names = _check_names(spec.bodies, "bodies", factory)

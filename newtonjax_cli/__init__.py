@@ -141,7 +141,7 @@ def _walk_common(args, stairs, algorithm: str) -> int:
         raise UserError(f"--push: {e}") from None
     run_walk(seconds=args.seconds, params=args.params, out=args.out, pushes=pushes, stairs=stairs, dt=args.dt,
              progress=True, animate=not args.no_animation, force=args.force, algorithm=algorithm, fps=args.fps,
-             animation_seconds=args.animation_seconds)
+             animation_seconds=args.animation_seconds, touchdown=args.touchdown)
     return 0
 
 
@@ -311,6 +311,10 @@ def _add_run_options(s, out_default: str):
     s.add_argument("--fps", type=float, default=25, help="animation frames per second (default 25)")
     s.add_argument("--animation-seconds", type=float, metavar="S", help="animate only the first S seconds")
     s.add_argument("--force", action="store_true", help="overwrite existing outputs")
+    s.add_argument("--touchdown", choices=("finish", "end"), default="finish",  # newtonjax._spec.TOUCHDOWN_MODES
+                   help="after a touch-down's impact, finish the step from there (default, what the shipped "
+                        "gaits were tuned and checked with), or end it there and lengthen the next one "
+                        "(no 1/h forces over a short rest; README \"Modes and the step\")")
 
 
 def _cmd_cache(args) -> int:

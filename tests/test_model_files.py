@@ -374,6 +374,8 @@ BAD = [
      "expected an array of 3 numbers"),
     ("baumgarte_negative", ('name = "bad"', 'name = "bad"\nbaumgarte_time = -0.01'), None,
      "baumgarte_time", "must be a positive finite number"),
+    ("touchdown_mode", ('name = "bad"', 'name = "bad"\ntouchdown = "stop"'), None,
+     "touchdown", "must be one of 'finish', 'end', not 'stop'"),
     ("axis_string", ("axis = [0.0, 1.0, 0.0]", 'axis = "y"'), SHOULDER, "axis",
      "expected an array of 3 numbers, got a string ('y')"),
     ("joint_kind_type", ('kind = "revolute"', "kind = 1"), SHOULDER, "kind",
