@@ -50,11 +50,10 @@ import numpy as np  # noqa: E402
 
 import newtonjax as nj  # noqa: E402
 from newtonjax import ModelSpec  # noqa: E402
-from newtonjax._spec import TerrainSpec  # noqa: E402
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 from core import DT, _summary, mujoco_step_overhead  # noqa: E402  (core puts tests/ on the path)
-from mujoco_helpers import biped_tree_spec, quat_to_matrix  # noqa: E402
+from mujoco_helpers import tree_specs  # noqa: E402
 
 G = 9.81
 TARGET_RATIO = 3.0  # contact step / contact-free step, 9-body tree, 8 contact points
@@ -112,36 +111,6 @@ def mjcf_one_body_on_plane(spec: ModelSpec) -> str:
   </worldbody>
 </mujoco>
 """
-
-
-SOLE_HALF = (0.1, 0.045, 0.03)  # half the foot box of `biped_tree_spec` (0.2 x 0.09 x 0.06 m)
-
-
-def sole_corners():
-    hx, hy, hz = SOLE_HALF
-    return np.array([[sx * hx, sy * hy, -hz] for sx in (1, -1) for sy in (1, -1)])
-
-
-def tree_specs():
-    """The biped-size tree at rest: (no contact, soles on a floor, soles with a floor out of reach)."""
-    spec = biped_tree_spec()
-    rest = tuple(dataclasses.replace(b, velocity=np.zeros(3), angular_velocity=np.zeros(3)) for b in spec.bodies)
-    free = dataclasses.replace(spec, name="tree9", bodies=rest)
-    corners = sole_corners()
-    bodies, lowest = [], np.inf
-    for b in rest:
-        if b.name.endswith("_foot"):
-            b = dataclasses.replace(b, contact_points=corners)
-            world = b.position + corners @ quat_to_matrix(b.orientation).T
-            lowest = min(lowest, float(world[:, 2].min()))
-        bodies.append(b)
-
-    def with_floor(name, offset):
-        floor = TerrainSpec(name="floor", kind="plane", normal=np.array([0.0, 0.0, 1.0]), offset=offset,
-                            friction=0.8, restitution=0.0)
-        return dataclasses.replace(free, name=name, bodies=tuple(bodies), terrain=(floor,))
-
-    return free, with_floor("tree9_soles_on_floor", lowest), with_floor("tree9_floor_out_of_reach", lowest - 1.0e4)
 
 
 # --- timing ---------------------------------------------------------------------------

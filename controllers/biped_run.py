@@ -218,15 +218,13 @@ def setup(stairs=None, algorithm: str = "walk", touchdown: str = "finish"):
     stairs = check_stairs(stairs)
     key = (tuple(sorted(stairs.items())) if stairs else None, algorithm, touchdown)
     if key not in _SETUPS:
-        if stairs is None and touchdown == "finish":
-            model = nj.load_model("biped")
-        elif stairs is None:
-            model = nj.build_model(dataclasses.replace(nj.load_model_spec(nj.example_path("biped")),
-                                                       touchdown=touchdown))
+        if stairs is None:
+            spec = nj.load_model_spec(nj.example_path("biped"))
         else:
             from newtonjax.models._biped import biped_spec
 
-            model = nj.build_model(dataclasses.replace(biped_spec(stairs=stairs), touchdown=touchdown))
+            spec = biped_spec(stairs=stairs)
+        model = nj.build_model(dataclasses.replace(spec, touchdown=touchdown))
         program = _ALGORITHMS[algorithm][0](model)
         _SETUPS[key] = (model, program)
     return _SETUPS[key]

@@ -103,26 +103,24 @@ def step(model: Model, state: State, dt, *, equations: Equations | None = None, 
     dt = jnp.asarray(dt, float)
     lay = equations.layout
     k = model.n_contacts
+    ends = bool(k) and model.touchdown == "end"
+    span = dt  # the time the step covers
     if k:
         if integrator != "euler":
             raise ValueError(f"model '{model.name}' has contact: it needs the 'euler' integrator "
                              f"(contacts are velocity-level hinges), not {integrator!r}")
         # With touchdown "end", a step after one that ended at a touch-down (`contact_step`)
         # is longer by what that one left, so that it ends on the time grid.
-        ends = model.touchdown == "end"
         h = (state.t_gap if state.t_gap is not None else jnp.zeros(())) + dt if ends else dt
-        bodies, mode, sdir, sol, inst, ev, ctrl, span = contact_step(model, equations, state, params, h, on_impact, dt)
+        bodies, mode, sdir, sol, inst, ev, ctrl, covered = contact_step(model, equations, state, params, h, on_impact,
+                                                                        dt)
+        if ends:
+            span = covered
         joint_error = joint_rows(model, inst.kin)[2]
         act, active, data, cw, sw, control, hold, lift = ctrl
         state = dataclasses.replace(state, contact_mode=mode, contact_dir=sdir, actuated=act, slot_active=active,
                                     slot_data=data, cost_weight=cw, slot_weight=sw, control=control,
                                     contact_hold=hold, contact_lift=lift)
-        if ends:
-            new = dataclasses.replace(state, bodies=bodies, t=state.t + span, n_steps=state.n_steps + 1,
-                                      t_gap=h - span)
-        else:
-            span = dt
-            new = eqx.tree_at(lambda s: (s.bodies, s.t, s.n_steps), state, (bodies, state.t + dt, state.n_steps + 1))
     else:
         advance = _euler if integrator == "euler" else _rk4
         bodies, sol, system = advance(model, equations, state, params, dt)
@@ -130,8 +128,9 @@ def step(model: Model, state: State, dt, *, equations: Equations | None = None, 
         mode = state.contact_mode
         ev = dict(touchdown=jnp.zeros(0, bool), touchdown_time=jnp.zeros(0), release=jnp.zeros(0, bool),
                   settled=jnp.asarray(True))
-        span = dt
-        new = eqx.tree_at(lambda s: (s.bodies, s.t, s.n_steps), state, (bodies, state.t + dt, state.n_steps + 1))
+    new = eqx.tree_at(lambda s: (s.bodies, s.t, s.n_steps), state, (bodies, state.t + span, state.n_steps + 1))
+    if ends:
+        new = dataclasses.replace(new, t_gap=h - span)
     if equations.events:
         fired, times = user_events(model, equations, state, new, sol.acc, span, params)
     else:

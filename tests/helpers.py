@@ -63,3 +63,27 @@ def assert_specs_equal(a, b, path="spec", atol=1e-14):
     else:
         np.testing.assert_allclose(np.asarray(b, float), np.asarray(a, float), rtol=0,
                                    atol=atol, err_msg=path)
+
+
+G = 9.81
+
+
+def ball_spec(h=1.0, e=0.5, radius=0.1, **changes):
+    """The bundled bouncing ball, its lowest point `h` above the floor, restitution `e`;
+    `changes` go to the `ModelSpec` (e.g. `touchdown="end"`)."""
+    import newtonjax as nj
+
+    spec = nj.load_model_spec(nj.example_path("bouncing_ball"))
+    body = dataclasses.replace(spec.bodies[0], position=np.array([0.0, 0.0, h + radius]), restitution=e)
+    return dataclasses.replace(spec, bodies=(body,), **changes)
+
+
+def bounce_height(h, e, T):
+    """Height z(T) of a ball dropped from `h` with restitution `e`, between its first and
+    second bounces, and its derivatives `(z, dz/dh, dz/de)`: z(T) = e v1 (T - t1) -
+    g/2 (T - t1)^2 with v1 = sqrt(2 g h), t1 = sqrt(2 h / g)."""
+    v1, t1 = np.sqrt(2 * G * h), np.sqrt(2 * h / G)
+    # d/dh [e v1 (T - t1) - g/2 (T - t1)^2] = e v1' (T - t1) - e v1 t1' + g (T - t1) t1'
+    dv1, dt1 = np.sqrt(2 * G) / (2 * np.sqrt(h)), np.sqrt(2 / G) / (2 * np.sqrt(h))
+    z = e * v1 * (T - t1) - G / 2 * (T - t1) ** 2
+    return z, e * dv1 * (T - t1) - e * v1 * dt1 + G * (T - t1) * dt1, v1 * (T - t1)

@@ -28,6 +28,7 @@ import mujoco
 import numpy as np
 
 from newtonjax import BodySpec, JointSpec, ModelSpec
+from newtonjax._spec import TerrainSpec
 
 
 # --- small rotation helpers (numpy, wxyz) -------------------------------------------
@@ -393,3 +394,34 @@ def compare_trajectories(names, t, ours: dict, theirs: dict, tolerances: dict):
 def format_errors(rows) -> str:
     return "\n".join(f"  body '{n}', field '{f}' ({FIELDS[f][0]}): max error {e:.3e} {FIELDS[f][1]} "
                      f"at t = {t:.4f} s (tolerance {tol:.1e})" for n, f, t, e, tol in rows)
+
+
+SOLE_HALF = (0.1, 0.045, 0.03)  # half the foot box of `biped_tree_spec` (0.2 x 0.09 x 0.06 m)
+
+
+def sole_corners():
+    hx, hy, hz = SOLE_HALF
+    return np.array([[sx * hx, sy * hy, -hz] for sx in (1, -1) for sy in (1, -1)])
+
+
+def tree_specs():
+    """The biped-size tree at rest: (no contact, soles on a floor, soles with a floor out of reach);
+    `benchmarks/contact.py`'s scenes."""
+    spec = biped_tree_spec()
+    rest = tuple(dataclasses.replace(b, velocity=np.zeros(3), angular_velocity=np.zeros(3)) for b in spec.bodies)
+    free = dataclasses.replace(spec, name="tree9", bodies=rest)
+    corners = sole_corners()
+    bodies, lowest = [], np.inf
+    for b in rest:
+        if b.name.endswith("_foot"):
+            b = dataclasses.replace(b, contact_points=corners)
+            world = b.position + corners @ quat_to_matrix(b.orientation).T
+            lowest = min(lowest, float(world[:, 2].min()))
+        bodies.append(b)
+
+    def with_floor(name, offset):
+        floor = TerrainSpec(name="floor", kind="plane", normal=np.array([0.0, 0.0, 1.0]), offset=offset,
+                            friction=0.8, restitution=0.0)
+        return dataclasses.replace(free, name=name, bodies=tuple(bodies), terrain=(floor,))
+
+    return free, with_floor("tree9_soles_on_floor", lowest), with_floor("tree9_floor_out_of_reach", lowest - 1.0e4)

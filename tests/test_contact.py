@@ -11,19 +11,12 @@ import pytest
 import newtonjax as nj
 from newtonjax._contact import SLIDE, STICK
 from newtonjax._events import event_log
-
-G = 9.81
-
-
-def _ball(h=1.0, e=0.5, radius=0.1):
-    spec = nj.load_model_spec(nj.example_path("bouncing_ball"))
-    body = dataclasses.replace(spec.bodies[0], position=np.array([0.0, 0.0, h + radius]), restitution=e)
-    return dataclasses.replace(spec, bodies=(body,))
+from helpers import G, ball_spec, bounce_height
 
 
 def test_ball_bounce_times_and_apex_heights():
     h, e = 1.0, 0.5
-    model = nj.build_model(_ball(h, e))
+    model = nj.build_model(ball_spec(h, e))
     final, tr = nj.rollout(model, nj.init_state(model), 1500, 1e-3)
     ev = [x for x in event_log(model, tr) if x["kind"] == "touchdown"]
     t1 = np.sqrt(2 * h / G)
@@ -44,7 +37,7 @@ def test_ball_bounce_times_and_apex_heights():
 
 
 def test_ball_comes_to_rest_with_normal_force_mg():
-    model = nj.build_model(_ball(0.3, 0.3))
+    model = nj.build_model(ball_spec(0.3, 0.3))
     final, tr = nj.rollout(model, nj.init_state(model), 3000, 1e-3)
     assert int(final.contact_mode[0]) == STICK
     np.testing.assert_allclose(np.asarray(tr.contact_force[-1, 0]), [0, 0, 1.0 * G], atol=1e-8)
@@ -100,7 +93,7 @@ def test_bouncing_ball_height_gradient_matches_analytic():
     # After the first bounce: z(T) = e v1 (T - t1) - g/2 (T - t1)^2 with v1 = sqrt(2 g h),
     # t1 = sqrt(2 h / g).  (z of the lowest point.)
     T, dt = 0.6, 1e-3
-    base = nj.build_model(_ball(1.0, 0.5))
+    base = nj.build_model(ball_spec(1.0, 0.5))
     st0 = nj.init_state(base)
 
     def height(h, e):
@@ -110,13 +103,9 @@ def test_bouncing_ball_height_gradient_matches_analytic():
         return fin.bodies.pos[0, 2] - 0.1
 
     h, e = 1.0, 0.5
-    v1, t1 = np.sqrt(2 * G * h), np.sqrt(2 * h / G)
-    # d/dh [e v1 (T - t1) - g/2 (T - t1)^2] = e v1' (T - t1) - e v1 t1' + g (T - t1) t1'
-    dv1, dt1 = np.sqrt(2 * G) / (2 * np.sqrt(h)), np.sqrt(2 / G) / (2 * np.sqrt(h))
-    dz_dh = e * dv1 * (T - t1) - e * v1 * dt1 + G * (T - t1) * dt1
-    dz_de = v1 * (T - t1)
+    z_want, dz_dh, dz_de = bounce_height(h, e, T)
     z = height(h, e)
-    assert abs(float(z) - (e * v1 * (T - t1) - G / 2 * (T - t1) ** 2)) < 1e-9
+    assert abs(float(z) - z_want) < 1e-9
     gh, ge = jax.grad(height, argnums=(0, 1))(h, e)
     eps = 1e-6
     fd_h = (height(h + eps, e) - height(h - eps, e)) / (2 * eps)
@@ -268,14 +257,14 @@ def test_penetration_metric_reads_the_depth_and_hard_contact_pushes_it_out():
 
     # A ball started 2 mm inside the floor: the metric reads the depth at the start, and the
     # contact rows push the ball out to the touch tolerance.
-    model = nj.build_model(_ball(-0.002, 0.0))
+    model = nj.build_model(ball_spec(-0.002, 0.0))
     _, tr = nj.rollout(model, nj.init_state(model), 300, 1e-3)
     pen = np.asarray(penetration(model, tr))[:, 0]
     print(f"ball 2 mm in: penetration {pen[0]:.3e} m at the start, {pen[-1]:.2e} m after 0.3 s")
     assert abs(pen[0] - 0.002) < 1e-12
     assert pen[-1] < 1e-6
     # A bouncing ball: touch-downs are isolated at the surface, so no record is inside it.
-    model = nj.build_model(_ball(1.0, 0.5))
+    model = nj.build_model(ball_spec(1.0, 0.5))
     _, tr = nj.rollout(model, nj.init_state(model), 1500, 1e-3)
     deepest = float(np.max(np.asarray(penetration(model, tr))))
     print(f"bouncing ball, 1.5 s: deepest {deepest:.2e} m")

@@ -10,22 +10,15 @@ import pytest
 
 import newtonjax as nj
 from newtonjax._events import event_log
-from newtonjax._spec import TerrainSpec
-from mujoco_helpers import biped_tree_spec, quat_to_matrix
+from helpers import G, ball_spec, bounce_height
+from mujoco_helpers import tree_specs
 
-G = 9.81
 DT = 1e-3
-
-
-def _ball(h=1.0, e=0.5, touchdown="end"):
-    spec = nj.load_model_spec(nj.example_path("bouncing_ball"))
-    body = dataclasses.replace(spec.bodies[0], position=np.array([0.0, 0.0, h + 0.1]), restitution=e)
-    return dataclasses.replace(spec, bodies=(body,), touchdown=touchdown)
 
 
 def test_the_step_ends_at_the_touch_down_and_the_next_one_ends_on_the_grid():
     h, e = 1.0, 0.5
-    model = nj.build_model(_ball(h, e))
+    model = nj.build_model(ball_spec(h, e, touchdown="end"))
     final, tr = nj.rollout(model, nj.init_state(model), 1500, DT)
     t = np.asarray(tr.t)
     td = np.asarray(tr.touchdown).any(1)
@@ -58,7 +51,7 @@ def test_the_bounce_height_gradient_through_the_shortened_step_is_the_analytic_o
     # z(T) after the first bounce, as in test_contact's gradient test: the touch-down's time
     # now sets the lengths of two steps, and its derivative must come through both.
     T = 0.6
-    base = nj.build_model(_ball(1.0, 0.5))
+    base = nj.build_model(ball_spec(1.0, 0.5, touchdown="end"))
     st0 = nj.init_state(base)
 
     def height(h, e):
@@ -68,11 +61,8 @@ def test_the_bounce_height_gradient_through_the_shortened_step_is_the_analytic_o
         return fin.bodies.pos[0, 2] - 0.1
 
     h, e = 1.0, 0.5
-    v1, t1 = np.sqrt(2 * G * h), np.sqrt(2 * h / G)
-    dv1, dt1 = np.sqrt(2 * G) / (2 * np.sqrt(h)), np.sqrt(2 / G) / (2 * np.sqrt(h))
-    dz_dh = e * dv1 * (T - t1) - e * v1 * dt1 + G * (T - t1) * dt1
-    dz_de = v1 * (T - t1)
-    assert abs(float(height(h, e)) - (e * v1 * (T - t1) - G / 2 * (T - t1) ** 2)) < 1e-9
+    z_want, dz_dh, dz_de = bounce_height(h, e, T)
+    assert abs(float(height(h, e)) - z_want) < 1e-9
     gh, ge = jax.grad(height, argnums=(0, 1))(h, e)
     fh, fe = jax.jacfwd(height, argnums=(0, 1))(h, e)
     assert abs(float(gh) - dz_dh) < 1e-6 * abs(dz_dh) and abs(float(ge) - dz_de) < 1e-6 * abs(dz_de)
@@ -82,20 +72,7 @@ def test_the_bounce_height_gradient_through_the_shortened_step_is_the_analytic_o
 def _collapsing_tree(touchdown):
     """`benchmarks/contact.py`'s soles scene: the passive biped-size tree from rest, 4 points
     on each sole's corners, a floor through the lowest."""
-    spec = biped_tree_spec()
-    hx, hy, hz = 0.1, 0.045, 0.03
-    corners = np.array([[sx * hx, sy * hy, -hz] for sx in (1, -1) for sy in (1, -1)])
-    bodies, lowest = [], np.inf
-    for b in spec.bodies:
-        b = dataclasses.replace(b, velocity=np.zeros(3), angular_velocity=np.zeros(3))
-        if b.name.endswith("_foot"):
-            b = dataclasses.replace(b, contact_points=corners)
-            lowest = min(lowest, float((b.position + corners @ quat_to_matrix(b.orientation).T)[:, 2].min()))
-        bodies.append(b)
-    floor = TerrainSpec(name="floor", kind="plane", normal=np.array([0.0, 0.0, 1.0]), offset=lowest,
-                        friction=0.8, restitution=0.0)
-    return nj.build_model(dataclasses.replace(spec, name="soles", bodies=tuple(bodies), terrain=(floor,),
-                                              touchdown=touchdown))
+    return nj.build_model(dataclasses.replace(tree_specs()[1], touchdown=touchdown))
 
 
 @pytest.fixture(scope="module")
