@@ -242,6 +242,17 @@ def test_metrics_count_heel_strikes_and_gait(biped):
     json.dumps(m)
 
 
+def test_time_in_state_adds_the_steps_own_lengths(biped):
+    # With touchdown "end" a touch-down ends its step early and the next one is longer: the
+    # record at 0.1 s lies at 0.0996 s. The machine is in state 0 up to it, then in state 1.
+    traj = _synthetic(biped)
+    traj = Trajectory(**{**{k: getattr(traj, k) for k in traj.__dataclass_fields__}, "t": traj.t.at[100].set(0.0996)})
+    machine = np.zeros(T_SYNTH, int)
+    machine[101:] = 1
+    m = M.gait_metrics(biped, traj, machine, ("START", "SWING"), 1.0)
+    assert m["time_in_state"]["machine"] == {"START": pytest.approx(0.0996, abs=1e-9), "SWING": pytest.approx(0.3004, abs=1e-9)}
+
+
 def test_metrics_report_pulls_and_falls(biped):
     traj = _synthetic(biped, force_z=-50.0, drop_from=200)
     m = M.gait_metrics(biped, traj, np.zeros(T_SYNTH, int), ("START", "FALLEN"), 1.0)

@@ -556,11 +556,14 @@ def gait_metrics(model: Model, traj: Trajectory, machine, state_names, wall_time
     if peak_at is not None:
         peak_at["time"] = round(float(t[1:][np.argmax(torque_mag.max(1))]), 6)
 
+    # Record k > 0 ends the step from t[k-1] to t[k], which ended in machine state
+    # machine[k]; steps are not all dt long where touch-downs end them (touchdown "end").
     time_in_state = {}
+    span = np.diff(t) if T > 1 else np.zeros(1)
     for col, (mname, snames) in enumerate(names.items()):
-        vals, counts = np.unique(machine[1:, col] if T > 1 else machine[:, col], return_counts=True)
-        time_in_state[mname] = {(snames[v] if 0 <= v < len(snames) else str(int(v))): round(float(c) * dt, 6)
-                                for v, c in zip(vals, counts)}
+        after = machine[1:, col] if T > 1 else machine[:, col]
+        time_in_state[mname] = {(snames[v] if 0 <= v < len(snames) else str(int(v))): round(float(span[after == v].sum()), 6)
+                                for v in np.unique(after)}
     final_states = {m: (s[machine[-1, c]] if 0 <= machine[-1, c] < len(s) else str(int(machine[-1, c])))
                     for c, (m, s) in enumerate(names.items())}
 
