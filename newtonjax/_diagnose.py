@@ -251,9 +251,13 @@ def explain(model: Model, traj, status: RolloutStatus | None = None, *, equation
                              f"equation rows were on than the table's max_active_rows = {eqs.max_active_rows} "
                              "(the bound the slot table was built with), so some were cut and the step is not "
                              "a solution. Build the table with a larger max_active_rows, or None")
+    gap = None
     if dt is None:
         dt = float(t[k] - t[k - 1]) if k > 0 else None
-    start = _state_from_record(model, eqs, traj, k - 1, state)
+    elif model.n_contacts and model.touchdown == "end":
+        h = step_length(float(t[k - 1]), dt)
+        dt, gap = h, h - dt
+    start = _state_from_record(model, eqs, traj, k - 1, state, gap)
     rows = equation_residuals(model, eqs, start, params=params, dt=dt)
     involved = conflicting(rows, residual_limit)
     names_eq = tuple(r[1] for r in involved if r[0] == "equation")
@@ -270,13 +274,30 @@ def explain(model: Model, traj, status: RolloutStatus | None = None, *, equation
                          f"residual per equation: {detail}. Remove one of them, or make it loose")
 
 
-def _state_from_record(model: Model, equations: Equations, traj, k: int, template: State | None) -> State:
+def step_length(t_start: float, dt: float) -> float:
+    """How long a step of a rollout on the grid `dt` that starts at `t_start` is, with
+    touchdown "end" (`newtonjax.step`): `dt` from a time on the grid; from a touch-down
+    that ended a step at `t_start` off it, what that step left plus `dt`, so that this one
+    ends on the grid."""
+    q = t_start / dt
+    if abs(q - round(q)) < 1e-6:
+        return dt
+    return (np.floor(q) + 2.0) * dt - t_start
+
+
+def _state_from_record(model: Model, equations: Equations, traj, k: int, template: State | None,
+                       t_gap: float | None = None) -> State:
+    """The state of record `k` (`template`'s control part); `t_gap`, with touchdown "end",
+    what the step from it takes beyond the grid's step (`State.t_gap`)."""
     from ._state import init_state
 
     st = init_state(model, equations) if template is None else template
-    return dataclasses.replace(st, t=jnp.asarray(traj.t[k]), bodies=_record_bodies(traj, k),
-                               n_steps=jnp.asarray(k, jnp.int32),
-                               contact_mode=jnp.asarray(traj.contact_mode[k], jnp.int32))
+    st = dataclasses.replace(st, t=jnp.asarray(traj.t[k]), bodies=_record_bodies(traj, k),
+                             n_steps=jnp.asarray(k, jnp.int32),
+                             contact_mode=jnp.asarray(traj.contact_mode[k], jnp.int32))
+    if t_gap is not None and st.t_gap is not None:
+        st = dataclasses.replace(st, t_gap=jnp.asarray(t_gap, float))
+    return st
 
 
 def _row_groups(model: Model, equations: Equations) -> list[tuple[str, int]]:

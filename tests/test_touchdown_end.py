@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import newtonjax as nj
+from newtonjax._diagnose import step_length
 from newtonjax._events import event_log
 from helpers import G, ball_spec, bounce_height
 from mujoco_helpers import tree_specs
@@ -37,6 +38,13 @@ def test_the_step_ends_at_the_touch_down_and_the_next_one_ends_on_the_grid():
     # start, and those steps are finished: their records are on the grid.)
     assert np.all(t[k_td[:3]] < grid[k_td[:3]] - 1e-9), "a touch-down record on the grid: the step was finished"
     assert np.all(np.diff(t) > 0)
+    # The diagnostics' step length (`_diagnose.step_length`, what a fault's re-assembly
+    # solves for) is the step each record after one took, a touch-down's step aside (its
+    # record comes before the end it was solved for).
+    after = np.nonzero(~td[1:])[0] + 1
+    lengths = [step_length(float(t[i - 1]), DT) for i in after]
+    np.testing.assert_allclose(lengths, np.diff(t)[after - 1], rtol=0, atol=1e-12)
+    assert max(lengths) > 1.5 * DT  # the steps after the touch-downs are among them
     # Right after the impact the record holds the bounce: upward at e times the impact speed.
     v_in = np.sqrt(2 * G * h)
     assert abs(float(tr.vel[k_td[0], 0, 2]) - e * v_in) < 1e-9
