@@ -1,6 +1,7 @@
 """`newtonjax walk`, `climb` and `check-gait`; the biped run's outputs; params files; the gait
 metrics on synthetic trajectories (issue 5)."""
 
+import dataclasses
 import json
 import pathlib
 
@@ -246,7 +247,7 @@ def test_time_in_state_adds_the_steps_own_lengths(biped):
     # With touchdown "end" a touch-down ends its step early and the next one is longer: the
     # record at 0.1 s lies at 0.0996 s. The machine is in state 0 up to it, then in state 1.
     traj = _synthetic(biped)
-    traj = Trajectory(**{**{k: getattr(traj, k) for k in traj.__dataclass_fields__}, "t": traj.t.at[100].set(0.0996)})
+    traj = dataclasses.replace(traj, t=traj.t.at[100].set(0.0996))
     machine = np.zeros(T_SYNTH, int)
     machine[101:] = 1
     m = M.gait_metrics(biped, traj, machine, ("START", "SWING"), 1.0)
@@ -271,8 +272,7 @@ def test_smooth_metrics_are_differentiable(biped):
     fh = 0.7
 
     def f(dz):
-        tr = Trajectory(**{**{k: getattr(traj, k) for k in traj.__dataclass_fields__},
-                           "pos": traj.pos.at[:, :, 2].add(dz)})
+        tr = dataclasses.replace(traj, pos=traj.pos.at[:, :, 2].add(dz))
         return M.soft_fall(biped, tr, fh) + M.soft_time_to_fall(biped, tr, fh) + M.soft_torso_height_min(biped, tr)
 
     g = jax.jit(jax.grad(f))(0.0)
@@ -291,8 +291,7 @@ def test_a_blow_up_counts_as_a_fall_in_the_objective(biped):
 
     traj = _synthetic(biped, speed=0.0)
     T = traj.t.shape[0]
-    blown = Trajectory(**{**{k: getattr(traj, k) for k in traj.__dataclass_fields__},
-                          "constraint_error": traj.constraint_error.at[T // 2:].set(jnp.inf)})
+    blown = dataclasses.replace(traj, constraint_error=traj.constraint_error.at[T // 2:].set(jnp.inf))
     params = types.SimpleNamespace(fall_height=jnp.asarray(0.7))
     fine, bad = (tuning.Rollout(biped, tr, None, None, params) for tr in (traj, blown))
     fall, upright = tuning.METRICS["fall"], tuning.METRICS["upright"]
@@ -526,14 +525,12 @@ def test_divergence_names_step_body_and_quantity(biped):
 
     traj = _synthetic(biped)
     assert _first_bad(traj, 0.1) is None
-    bad = Trajectory(**{**{k: getattr(traj, k) for k in traj.__dataclass_fields__},
-                        "vel": traj.vel.at[7, 2, 0].set(jnp.nan)})
+    bad = dataclasses.replace(traj, vel=traj.vel.at[7, 2, 0].set(jnp.nan))
     k = _first_bad(bad, 0.1)
     assert k == 7
     msg = str(_divergence(biped, bad, k, 1000, 1e-3, None, 0.1))
     assert "step 1007" in msg and "t = 1.0070 s" in msg and "left_shank velocity" in msg
-    blown = Trajectory(**{**{k: getattr(traj, k) for k in traj.__dataclass_fields__},
-                          "constraint_error": traj.constraint_error.at[5].set(0.5)})
+    blown = dataclasses.replace(traj, constraint_error=traj.constraint_error.at[5].set(0.5))
     assert _first_bad(blown, 0.1) == 5
     assert "joint constraint error 0.5" in str(_divergence(biped, blown, 5, 0, 1e-3, None, 0.1))
 
