@@ -355,6 +355,81 @@ def test_anchored_rollout_has_the_plain_value_and_the_derivatives_through_every_
         config_from_dict(dict(ARM_CONFIG, problem=dict(ARM_CONFIG["problem"], anchor="yes")))
 
 
+def test_truncated_derivatives_restart_at_every_chunk():
+    # Within the first chunk the truncated derivative is the full one; after it, only what
+    # the parameters do since the last chunk start; the values stay the plain rollout's.
+    cfg = config_from_dict(ARM_CONFIG)
+    space, sc = cfg.space, cfg.objective.scenario
+    z0 = space.unconstrained(cfg.params0)
+    full = tuning.Scenario(sc.program, sc.n_steps, sc.dt, checkpoint=30, anchor=True)
+    cut = tuning.Scenario(sc.program, sc.n_steps, sc.dt, checkpoint=30, anchor=True, truncate=True)
+    tips = lambda s: jax.jit(lambda z: s.run(space.params(z)).traj.pos[:, -1])  # noqa: E731
+    np.testing.assert_array_equal(np.asarray(tips(cut)(z0)), np.asarray(tips(sc)(z0)))
+    J_full = np.asarray(jax.jit(jax.jacfwd(tips(full)))(z0))  # (T, 3, n_params)
+    J_cut = np.asarray(jax.jit(jax.jacfwd(tips(cut)))(z0))
+    J_rev = np.asarray(jax.jit(jax.jacrev(lambda z: tips(cut)(z)[-1]))(z0))
+    np.testing.assert_allclose(J_cut[:31], J_full[:31], rtol=1e-9, atol=1e-12)  # records 0-30: the first chunk
+    assert np.abs(J_cut[-1] - J_full[-1]).max() > 1e-3 * np.abs(J_full[-1]).max()
+    np.testing.assert_allclose(J_rev, J_cut[-1], rtol=1e-9, atol=1e-12)
+    # Record 31 is one step from the second chunk's start, which is held: a step's worth of
+    # derivative (second order in dt), where record 30 carries the first chunk's 30 steps.
+    assert np.abs(J_cut[31]).max() < 0.05 * np.abs(J_cut[30]).max()
+    with pytest.raises(ValueError, match="truncate needs anchor and a checkpoint"):
+        tuning.Scenario(sc.program, sc.n_steps, sc.dt, anchor=True, truncate=True)
+
+
+def _tipping_rod_program():
+    """A 1 m rod named "torso" on a hinge at its foot, 0.3 rad off vertical: it tips over
+    and falls (its COM below 0.55 of its start height) at about 0.45 s."""
+    import controllers as C
+    import newtonjax as nj
+    from bank import box_inertia
+    from newtonjax import BodySpec, JointSpec, ModelSpec
+
+    th = 0.3
+    rot = np.array([[np.cos(th), 0, np.sin(th)], [0, 1, 0], [-np.sin(th), 0, np.cos(th)]])
+    rod = BodySpec("torso", 1.0, box_inertia(1.0, 0.05, 0.05, 1.0), rot @ np.array([0.0, 0.0, 0.5]),
+                   np.array([np.cos(th / 2), 0.0, np.sin(th / 2), 0.0]))
+    hinge = JointSpec("hinge", "revolute", "world", "torso", np.zeros(3), (np.array([0.0, 1.0, 0.0]),))
+    ctl = C.Controller(nj.build_model(ModelSpec("tipping_rod", (rod,), (hinge,))))
+    ctl.machine("idle", initial="IDLE")
+    return ctl.build()
+
+
+def test_stop_at_fall_keeps_the_state_from_the_fall_on_and_the_steps_before_it():
+    from tuning import metrics as M
+
+    prog = _tipping_rod_program()
+    model = prog.model
+    plain = jax.jit(lambda: tuning.Scenario(prog, 700, 1e-3).run(None).traj)()
+    stopped = jax.jit(lambda: tuning.Scenario(prog, 700, 1e-3, stop_at_fall=True).run(None).traj)()
+    fh = M.FALL_HEIGHT_FRACTION * float(M.torso_height(model, plain)[0])
+    down = np.asarray(M.fall_margin(model, plain, fh)) > 0
+    k = int(np.argmax(down))  # the first record of a fallen rod
+    assert 300 < k < 650 and not down[:k].any()
+    pos_p, pos_s = np.asarray(plain.pos), np.asarray(stopped.pos)
+    np.testing.assert_allclose(pos_s[:k + 1], pos_p[:k + 1], rtol=0, atol=1e-12)  # the rod's own fall
+    assert np.abs(pos_p[-1] - pos_p[k]).max() > 0.05  # without the stop it falls on
+    np.testing.assert_array_equal(pos_s[k:], np.broadcast_to(pos_s[k], pos_s[k:].shape))  # kept from there
+    np.testing.assert_array_equal(np.asarray(stopped.omega)[k:], np.broadcast_to(np.asarray(stopped.omega)[k],
+                                                                                 (701 - k, 1, 3)))
+    np.testing.assert_allclose(np.asarray(stopped.t), np.arange(701) * 1e-3, atol=1e-12)  # the clock runs on
+    assert (np.asarray(M.fall_margin(model, stopped, fh))[k:] > 0).all()  # a fallen rod, not a blow-up
+    assert np.isfinite(np.asarray(stopped.constraint_error)).all()
+    # The anchored, checkpointed path stops at the same record.
+    ck = tuning.Scenario(prog, 700, 1e-3, checkpoint=100, stop_at_fall=True)
+    anchored = jax.jit(lambda: ck.run(None, anchors=ck.anchors(None)).traj)()
+    np.testing.assert_array_equal(np.asarray(anchored.pos), pos_s)
+    # A figure without a torso, and a flag that is not one, are refused by name.
+    arm = config_from_dict(ARM_CONFIG).objective.scenario.program
+    with pytest.raises(ValueError, match="stop_at_fall needs a body named 'torso'"):
+        tuning.Scenario(arm, 10, 1e-3, stop_at_fall=True)
+    with pytest.raises(ValueError, match=r"\[problem\] stop_at_fall needs a body named 'torso'"):
+        config_from_dict(dict(ARM_CONFIG, problem=dict(ARM_CONFIG["problem"], stop_at_fall=True)))
+    with pytest.raises(ValueError, match=r"\[problem\] stop_at_fall must be true or false"):
+        config_from_dict(dict(ARM_CONFIG, problem=dict(ARM_CONFIG["problem"], stop_at_fall=1)))
+
+
 def test_config_errors_name_the_entry():
     bad = dict(ARM_CONFIG, params={"reach_duraton": {"lower": 0.1, "upper": 3.0}})
     with pytest.raises(ValueError, match="did you mean 'reach_duration'"):

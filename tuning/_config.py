@@ -9,6 +9,8 @@ dt = 0.001
 seconds = 2.0          # the horizon (the last stage's, when [[stages]] are given)
 checkpoint = 100       # steps per reverse-mode checkpoint chunk (optional)
 anchor = false         # differentiate along a plain forward run (`Scenario.anchor`; optional)
+stop_at_fall = false   # the loss's rollout stops at a fall (`Scenario.stop_at_fall`; optional)
+truncate = false       # with anchor and checkpoint: no derivative from one chunk into the next (optional)
 pushes = [[1.0, 0.0, 150.0, 0.0, 0.2]]   # optional: (time, fx, fy, fz, duration)
 
 [start]                # parameter values to start from (the rest: the defaults)
@@ -165,13 +167,14 @@ def config_from_dict(data: Mapping, path="<config>") -> TuneConfig:
         if need not in data or not data[need]:
             raise ValueError(f"{path}: missing [{need}] (see tuning._config for an example)")
     prob = dict(data.get("problem", {}))
-    bad = set(prob) - {"name", "dt", "seconds", "checkpoint", "anchor", "pushes"}
+    keys = ("name", "dt", "seconds", "checkpoint", "anchor", "stop_at_fall", "truncate", "pushes")
+    bad = set(prob) - set(keys)
     if bad:
-        raise _err(path, "problem",
-                   f"unknown keys {sorted(bad)} (allowed: name, dt, seconds, checkpoint, anchor, pushes)")
-    anchor = prob.get("anchor", False)
-    if not isinstance(anchor, bool):
-        raise _err(path, "problem", f"anchor must be true or false, got {anchor!r}")
+        raise _err(path, "problem", f"unknown keys {sorted(bad)} (allowed: {', '.join(keys)})")
+    anchor, stop_at_fall, truncate = (prob.get(k, False) for k in ("anchor", "stop_at_fall", "truncate"))
+    for key, flag in (("anchor", anchor), ("stop_at_fall", stop_at_fall), ("truncate", truncate)):
+        if not isinstance(flag, bool):
+            raise _err(path, "problem", f"{key} must be true or false, got {flag!r}")
     name = str(prob.get("name", "walk"))
     try:
         program, defaults, metrics = problem(name)
@@ -262,7 +265,10 @@ def config_from_dict(data: Mapping, path="<config>") -> TuneConfig:
     verify = data.get("verify", {})
     vs = verify.get("seconds")
     vs = None if vs is None else _number(path, "verify", "seconds", vs, positive=True)
-    scenario = Scenario(program, stages[-1].n_steps, dt, tuple(pushes), ck, anchor)
+    try:
+        scenario = Scenario(program, stages[-1].n_steps, dt, tuple(pushes), ck, anchor, stop_at_fall, truncate)
+    except ValueError as e:
+        raise _err(path, "problem", str(e)) from None
     host_terms = () if "probe" not in data else (_probe(path, data["probe"], name, solver, program, dt, pushes),)
     if host_terms and host_terms[0].from_stage >= len(stages):
         raise _err(path, "probe", f"from_stage {host_terms[0].from_stage} is past the last of the "

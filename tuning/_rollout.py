@@ -4,11 +4,18 @@ chunks of steps (`jax.checkpoint`, DESIGN.md section 6)."""
 
 from __future__ import annotations
 
+import dataclasses
+import types
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 
 from newtonjax._step import Trajectory, _record
+
+from . import metrics as M
+
+TORSO = "torso"  # the body whose fall `Scenario.stop_at_fall` stops the rollout at
 
 
 class Rollout(eqx.Module):
@@ -36,7 +43,24 @@ class Scenario(eqx.Module):
     `anchor`: every `run` first rolls out plainly (no derivatives) and then differentiates
     along that motion, chunk by chunk (`Scenario.anchors`; chunks of `checkpoint` steps,
     1 if None): the loss's value and its derivatives, in either mode, then describe one
-    walk."""
+    walk.
+
+    `stop_at_fall`: from the first step that starts with the figure fallen (its `torso`
+    body's COM below `fall_height` above the terrain, the parameters' own or
+    `metrics.FALL_HEIGHT_FRACTION` of its initial height, or tilted past 60 deg: the
+    fall of `gait_metrics`), every step keeps the state as it was, the clock aside. The
+    fall stays in the loss (the records after it are of a fallen figure), but what the
+    fall does afterwards, often a blow-up whose derivatives overflow, does not reach the
+    derivatives. It is the loss's rollout that stops, not the physics that changes:
+    before the fall every step is the program's own (though compiled into another
+    program, so rounded differently from a walk).
+
+    `truncate` (with `anchor` and `checkpoint`): the derivatives do not flow from one chunk
+    into the next. Each chunk restarts from its anchor held fixed, so a derivative is the
+    sum over chunks of what the parameters do within `checkpoint` steps from where the
+    walk was (truncated back-propagation through time). The full derivative also carries
+    every chunk's change of state into all later ones, and through a walk's heel strikes
+    that grows with the horizon like the motion's own sensitivity to its start."""
 
     program: object = eqx.field(static=True)
     n_steps: int = eqx.field(static=True)
@@ -44,6 +68,8 @@ class Scenario(eqx.Module):
     pushes: tuple = eqx.field(static=True, default=())
     checkpoint: int | None = eqx.field(static=True, default=None)
     anchor: bool = eqx.field(static=True, default=False)
+    stop_at_fall: bool = eqx.field(static=True, default=False)
+    truncate: bool = eqx.field(static=True, default=False)
 
     def __check_init__(self):
         if self.n_steps < 1:
@@ -52,6 +78,12 @@ class Scenario(eqx.Module):
             raise ValueError(f"dt must be positive, got {self.dt}")
         if self.checkpoint is not None and self.checkpoint < 1:
             raise ValueError(f"checkpoint must be a positive number of steps (or None), got {self.checkpoint}")
+        if self.truncate and not (self.anchor and self.checkpoint is not None and self.checkpoint < self.n_steps):
+            raise ValueError("truncate needs anchor and a checkpoint (the window, in steps) shorter than the horizon: "
+                             f"anchor is {self.anchor}, checkpoint {self.checkpoint}, n_steps {self.n_steps}")
+        if self.stop_at_fall and TORSO not in self.program.model.body_names:
+            raise ValueError(f"stop_at_fall needs a body named {TORSO!r} to fall; the model's bodies are "
+                             f"{', '.join(self.program.model.body_names)}")
 
     @property
     def seconds(self) -> float:
@@ -60,7 +92,7 @@ class Scenario(eqx.Module):
 
     def with_steps(self, n_steps: int) -> Scenario:
         """The same scenario over another horizon."""
-        return Scenario(self.program, int(n_steps), self.dt, self.pushes, self.checkpoint, self.anchor)
+        return dataclasses.replace(self, n_steps=int(n_steps))
 
     @property
     def _chunk(self) -> int | None:
@@ -87,12 +119,35 @@ class Scenario(eqx.Module):
         if anchors is None and self.anchor:
             anchors = self.anchors(params)
         chunk = self._chunk if anchors is None else self._anchor_chunk()
-        if chunk is None:
+        step = self._stepper(params, state)
+        if chunk is None and step is None:
             final, traj, machine = prog.rollout(state, self.n_steps, self.dt, params, self.pushes)
         else:
-            final, traj, machine = _checkpointed(prog, state, self.n_steps, self.dt, params, self.pushes,
-                                                 chunk, anchors)
+            final, traj, machine = _checkpointed(prog, state, self.n_steps, chunk or self.n_steps,
+                                                 anchors, step or self._plain_step(params),
+                                                 checkpointed=chunk is not None, truncate=self.truncate)
         return Rollout(prog.model, traj, machine, final, params)
+
+    def _plain_step(self, params):
+        prog, dt, pushes = self.program, self.dt, self.pushes
+        return lambda st: prog.step(st, dt, params, pushes)
+
+    def _stepper(self, params, state0):
+        """The step of a `stop_at_fall` rollout (None without it)."""
+        if not self.stop_at_fall:
+            return None
+        model, plain = self.program.model, self._plain_step(params)
+        fh = getattr(params, "fall_height", None)
+        if fh is None:
+            fh = M.FALL_HEIGHT_FRACTION * M.torso_height(model, _one(state0), TORSO)[0]
+        fh = jax.lax.stop_gradient(fh)
+
+        def step(st):
+            new, info = plain(st)
+            down = M.fall_margin(model, _one(st), fh, torso=TORSO)[0] > 0
+            kept = jax.tree.map(lambda old, nw: jnp.where(down, old, nw), st, new)
+            return dataclasses.replace(kept, t=new.t, n_steps=new.n_steps), info
+        return step
 
     def anchors(self, params):
         """The state at the start of every checkpoint chunk of a plain forward run (no
@@ -110,16 +165,17 @@ class Scenario(eqx.Module):
         derivative."""
         chunk = self._anchor_chunk()
         params = jax.lax.stop_gradient(params)
-        prog, dt, pushes = self.program, self.dt, self.pushes
+        state0 = self.program.init_state(params)
+        step = self._stepper(params, state0) or self._plain_step(params)
 
         def one(st, _):
-            return prog.step(st, dt, params, pushes)[0], None
+            return step(st)[0], None
 
         def block(st, _):
             return jax.lax.scan(one, st, None, length=chunk)[0], st
 
         n_chunks, rest = divmod(self.n_steps, chunk)
-        last, starts = jax.lax.scan(block, prog.init_state(params), None, length=n_chunks)
+        last, starts = jax.lax.scan(block, state0, None, length=n_chunks)
         if rest:
             starts = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), starts, last)
         return starts
@@ -143,20 +199,31 @@ def _anchored(state, anchor):
     return jax.tree.map(leaf, state, anchor)
 
 
-def _checkpointed(prog, state, n_steps, dt, params, pushes, chunk, anchors=None):
-    model, eqs = prog.model, prog.equations
+def _one(state):
+    """A state's bodies as a one-record trajectory, for the metrics' geometry."""
+    b = state.bodies
+    return types.SimpleNamespace(pos=b.pos[None], quat=b.quat[None])
 
-    @jax.checkpoint
+
+def _checkpointed(prog, state, n_steps, chunk, anchors, step, checkpointed=True, truncate=False):
+    """`n_steps` of `step` in chunks of `chunk` (`jax.checkpoint`ed, each chunk restarting from
+    its anchor where `anchors` are given, `truncate`: with no derivative carried in;
+    `checkpointed=False`: one plain scan)."""
+    restart = (lambda st, a: jax.lax.stop_gradient(a)) if truncate else _anchored
+    model, eqs = prog.model, prog.equations
+    ck = jax.checkpoint if checkpointed else (lambda f: f)
+
+    @ck
     def one(st, _):
-        new, info = prog.step(st, dt, params, pushes)
+        new, info = step(st)
         rec = _record(model, eqs, new, info)
         rec["constraint_error"] = jnp.where(new.control.diverged, jnp.inf, rec["constraint_error"])
         return new, (rec, new.control.machine)
 
-    @jax.checkpoint
+    @ck
     def block(st, anchor):
         if anchor is not None:
-            st = _anchored(st, anchor)
+            st = restart(st, anchor)
         return jax.lax.scan(one, st, None, length=chunk)
 
     n_chunks, rest = divmod(n_steps, chunk)
@@ -170,7 +237,7 @@ def _checkpointed(prog, state, n_steps, dt, params, pushes, chunk, anchors=None)
     machine = flat(machine)
     if rest:
         if anchors is not None:
-            st = _anchored(st, jax.tree.map(lambda a: a[n_chunks], anchors))
+            st = restart(st, jax.tree.map(lambda a: a[n_chunks], anchors))
         st, (r2, m2) = jax.lax.scan(one, st, None, length=rest)
         recs = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), recs, r2)
         machine = jnp.concatenate([machine, m2])
