@@ -312,8 +312,10 @@ def test_committed_configs_load():
     walks = sorted(root.glob("tune_walk*.toml"))
     assert {"tune_walk.toml", "tune_walk_time_in_air.toml", "tune_walk_time_in_air_bfgs.toml"} <= {p.name for p in walks}
     for path in walks:
-        data = __import__("tomllib").loads(path.read_text())
-        assert data["problem"]["name"] == "walk" and data["params"] and data["objective"]
+        cfg = load_config(path)  # every committed config loads as it stands
+        assert cfg.name == "walk" and cfg.space.names
+    crouch_bfgs = load_config(root / "tune_walk_crouch_bfgs_truncated.toml").objective.scenario
+    assert crouch_bfgs.stop_at_fall and crouch_bfgs.truncate and crouch_bfgs.checkpoint == 500
     stable = load_config(root / "tune_walk_stable.toml")  # the return probe from its second stage
     assert len(stable.stages) == 2 and [t.from_stage for t in stable.host_terms] == [1]
 
