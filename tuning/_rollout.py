@@ -48,7 +48,7 @@ class Scenario(eqx.Module):
     `stop_at_fall`: from the first step that starts with the figure fallen (its `torso`
     body's COM below `fall_height` above the terrain, the parameters' own or
     `metrics.FALL_HEIGHT_FRACTION` of its initial height, or tilted past 60 deg: the
-    fall of `gait_metrics`), every step keeps the state as it was, the clock aside. The
+    torso's part of `gait_metrics`' fall), every step keeps the state as it was, the clock aside. The
     fall stays in the loss (the records after it are of a fallen figure), but what the
     fall does afterwards, often a blow-up whose derivatives overflow, does not reach the
     derivatives. It is the loss's rollout that stops, not the physics that changes:
