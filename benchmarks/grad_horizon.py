@@ -73,7 +73,8 @@ def main(argv=None) -> int:
             x0 = jnp.array([float(getattr(p0, k)) for k in NAMES])
             t0 = time.perf_counter()
             J = np.asarray(jax.jit(jax.jacfwd(pos))(x0))  # (T, bodies, 3, 2)
-            lv, lg = jax.jit(lambda x: (loss(x), jax.jacfwd(loss)(x)))(x0)
+            # One forward-mode pass: the loss comes back as the primal beside its derivative.
+            lg, lv = jax.jit(jax.jacfwd(lambda x: (loss(x),) * 2, has_aux=True))(x0)
             wall = time.perf_counter() - t0
             sens = np.abs(J).max(axis=(1, 2))  # (T, 2)
             at = {f"{s:g} s": [float(v) for v in sens[min(int(round(s / 1e-3)), n)]]

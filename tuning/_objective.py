@@ -31,10 +31,7 @@ from ._rollout import Rollout, Scenario
 def _fall_height(r: Rollout):
     """The fall height of `gait_metrics`: the parameters' `fall_height` when they have one,
     else a fraction of the initial torso height (no gradient through it)."""
-    fh = getattr(r.params, "fall_height", None)
-    if fh is not None:
-        return jax.lax.stop_gradient(fh)
-    return jax.lax.stop_gradient(M.FALL_HEIGHT_FRACTION * M.torso_height(r.model, r.traj)[0])
+    return M.fall_height_of(r.model, r.params, r.traj)
 
 
 def fall(r: Rollout):

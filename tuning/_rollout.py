@@ -137,10 +137,7 @@ class Scenario(eqx.Module):
         if not self.stop_at_fall:
             return None
         model, plain = self.program.model, self._plain_step(params)
-        fh = getattr(params, "fall_height", None)
-        if fh is None:
-            fh = M.FALL_HEIGHT_FRACTION * M.torso_height(model, _one(state0), TORSO)[0]
-        fh = jax.lax.stop_gradient(fh)
+        fh = M.fall_height_of(model, params, _one(state0), TORSO)
 
         def step(st):
             new, info = plain(st)

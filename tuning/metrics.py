@@ -325,6 +325,16 @@ def default_fall_height(model: Model, traj: Trajectory, torso: str = "torso") ->
     return FALL_HEIGHT_FRACTION * float(torso_height(model, jax.tree.map(lambda a: a[:1], traj), torso)[0])
 
 
+def fall_height_of(model: Model, params, traj: Trajectory, torso: str = "torso"):
+    """The fall height a loss scores with (jittable, no gradient through it): the
+    parameters' `fall_height` when they have one, else `FALL_HEIGHT_FRACTION` of the
+    torso's height above the terrain in `traj`'s first record."""
+    fh = getattr(params, "fall_height", None)
+    if fh is None:
+        fh = FALL_HEIGHT_FRACTION * torso_height(model, traj, torso)[0]
+    return jax.lax.stop_gradient(fh)
+
+
 BLOWN_MARGIN = 10.0  # `fall_margin` of a record after a blow-up: well past a fall
 
 
