@@ -49,6 +49,7 @@ def main(argv=None) -> int:
     ap.add_argument("--max-stride", type=float, default=8.0)
     ap.add_argument("--seconds", type=float, default=5.5, help="how long each stride is followed (default 5.5 s)")
     ap.add_argument("--json", metavar="FILE")
+    ap.add_argument("--npz", metavar="FILE", help="also save the three strides' records, step by step")
     args = ap.parse_args(argv)
     nj.enable_compile_cache()
     dt = 1e-3
@@ -77,7 +78,10 @@ def main(argv=None) -> int:
         _, traj, machine = run(st, params)
         sec = np.asarray(jax.vmap(lambda p, q, vv, w: body_vector(nj.BodyState(p, q, vv, w), foot_x))(
             traj.pos, traj.quat, traj.vel, traj.omega))
-        recs[k] = dict(t=np.asarray(traj.t), mode=np.asarray(traj.contact_mode), machine=np.asarray(machine), sec=sec)
+        recs[k] = dict(t=np.asarray(traj.t), mode=np.asarray(traj.contact_mode), machine=np.asarray(machine), sec=sec,
+                       contact_force=np.asarray(traj.contact_force), settled=np.asarray(traj.settled),
+                       residual=np.asarray(traj.residual), energy=np.asarray(traj.energy),
+                       touchdown=np.asarray(traj.touchdown), release=np.asarray(traj.release))
     names = [m.name for m in program.machines]
     state_names = [list(m.states) for m in program.machines]
     base = recs["x*"]
@@ -108,6 +112,8 @@ def main(argv=None) -> int:
         row["steps_contacts_differ"] = int(dc.size)
         rows.append(row)
         print(json.dumps(row), flush=True)
+    if args.npz:
+        np.savez(args.npz, **{f"{k}/{f}": a for k, r in recs.items() for f, a in r.items()})
     if args.json:
         pathlib.Path(args.json).write_text(json.dumps({"params": args.params, "rows": rows}, indent=1) + "\n")
     return 0

@@ -48,6 +48,9 @@ PUSH_OUT_TIME = 0.01
 FORCE_TOL = 1e-9
 SPEED_TOL = 1e-6
 TOUCH_TOL = 1e-6
+# A sliding point moving back against its direction slower than this is taken for the
+# constraints' drift (`update_modes`), not for a reversal.
+DRIFT_SPEED = 1e-4
 
 
 class ContactGeom(eqx.Module):
@@ -256,6 +259,14 @@ def update_modes(geom: ContactGeom, mode, sdir, force, v_after, engage=True, hol
 
     `hold` (per slot, bool): a tensile slot that may hold goes to HOLD instead of OFF while
     another slot pushes; a HOLD when nothing pushes any more releases.
+
+    A sliding slot's direction follows its velocity, except where that velocity points
+    back against the direction, slower than DRIFT_SPEED, in a pass that may not stick it
+    again (`engage=False`): the direction then stays, and the next step's engaging passes
+    decide (stick, or break along the sticking force). A corner held still by the rest of
+    its body (a toe corner of a foot whose heel sticks) drifts by about SPEED_TOL, and
+    following that drift turned its friction round from one step to the next. A faster
+    reversal is followed, so friction never keeps pushing a point along its motion.
     """
     n = geom.normal
     fn = jnp.sum(force * n, -1)
@@ -290,6 +301,8 @@ def update_modes(geom: ContactGeom, mode, sdir, force, v_after, engage=True, hol
     slip = -ft / jnp.where(ft_norm > 0, ft_norm, 1.0)[:, None]
     sdir = jnp.where(breaks[:, None], slip, sdir)
     sdir = jnp.where(lands_sliding[:, None], v_now_t / jnp.where(v_now_tn > 0, v_now_tn, 1.0)[:, None], sdir)
-    moving = (new == SLIDE) & (vt_norm > SPEED_TOL) & ~reverses
+    # A drift back against the direction, slower than DRIFT_SPEED, leaves it as it is (see above).
+    drifts_back = (jnp.sum(vt * sdir, -1) < 0.0) & (vt_norm < DRIFT_SPEED)
+    moving = (new == SLIDE) & (vt_norm > SPEED_TOL) & ~reverses & ~drifts_back
     sdir = jnp.where(moving[:, None], vt / jnp.where(vt_norm > 0, vt_norm, 1.0)[:, None], sdir)
     return new, sdir

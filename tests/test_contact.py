@@ -269,3 +269,38 @@ def test_penetration_metric_reads_the_depth_and_hard_contact_pushes_it_out():
     deepest = float(np.max(np.asarray(penetration(model, tr))))
     print(f"bouncing ball, 1.5 s: deepest {deepest:.2e} m")
     assert deepest < 1e-6
+
+
+def test_a_sliding_point_does_not_turn_back_on_a_drift_the_release_only_passes_see():
+    # A corner sliding at the edge of its cone while the rest of its body holds it (a toe
+    # corner of a flat foot whose heel corners stick) moves only by the constraints' drift,
+    # about 1e-6 m/s. Where the last, release-only passes see that drift point against the
+    # sliding direction, the direction stays: the next step's engaging passes sort it out
+    # (stick, or break along the sticking force). Following the drift instead reversed the
+    # corner's friction from one step to the next, which moved the tuned crouched gait's
+    # section by 2.6e-3 from a start 1e-5 off (README, "Where the stride map jumped"). A
+    # reversal faster than DRIFT_SPEED is followed, so friction does not go on pushing a
+    # point along its motion.
+    from newtonjax._contact import ContactGeom, update_modes
+
+    z3 = jnp.zeros((1, 3))
+    geom = ContactGeom(point=z3, arm=z3, arm_b=z3, dist=jnp.zeros(1), normal=jnp.array([[0.0, 0.0, 1.0]]),
+                       t1=jnp.array([[1.0, 0.0, 0.0]]), t2=jnp.array([[0.0, 1.0, 0.0]]), vel=z3,
+                       mu=jnp.array([0.8]), e=jnp.zeros(1))
+    mode, sdir = jnp.array([SLIDE]), jnp.array([[1.0, 0.0, 0.0]])
+    force = jnp.array([[-80.0, 0.0, 100.0]])  # f_t = -mu f_n s: on the cone, against +x
+
+    def after(v, engage):
+        m, d = update_modes(geom, mode, sdir, force, jnp.array([v]), engage)
+        return int(m[0]), np.asarray(d[0])
+
+    m, d = after([-2e-6, 0.0, 0.0], False)  # drifting back: keeps sliding along +x
+    assert m == SLIDE
+    np.testing.assert_array_equal(d, [1.0, 0.0, 0.0])
+    m, d = after([-2e-3, 0.0, 0.0], False)  # a real reversal (faster than DRIFT_SPEED) is followed
+    np.testing.assert_array_equal(d, [-1.0, 0.0, 0.0])
+    m, d = after([2e-6, 1e-6, 0.0], False)  # moving on: the direction follows the motion
+    assert m == SLIDE
+    np.testing.assert_allclose(d, np.array([2.0, 1.0, 0.0]) / np.sqrt(5.0), rtol=1e-12)
+    m, _ = after([-2e-6, 0.0, 0.0], True)  # an engaging pass tries to stick it
+    assert m == STICK
