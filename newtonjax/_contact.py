@@ -261,12 +261,14 @@ def update_modes(geom: ContactGeom, mode, sdir, force, v_after, engage=True, hol
     another slot pushes; a HOLD when nothing pushes any more releases.
 
     A sliding slot's direction follows its velocity, except where that velocity points
-    back against the direction, slower than DRIFT_SPEED, in a pass that may not stick it
-    again (`engage=False`): the direction then stays, and the next step's engaging passes
-    decide (stick, or break along the sticking force). A corner held still by the rest of
-    its body (a toe corner of a foot whose heel sticks) drifts by about SPEED_TOL, and
-    following that drift turned its friction round from one step to the next. A faster
-    reversal is followed, so friction never keeps pushing a point along its motion.
+    back against the direction, slower than DRIFT_SPEED: the direction then stays. An
+    engaging pass tries such a point as sticking first (`reverses`); after a pass that may
+    not stick it again (`engage=False`), the next step's engaging passes decide (stick, or
+    break along the sticking force). A corner held still by the rest of its body (a toe
+    corner of a foot whose heel sticks) drifts by about SPEED_TOL, and following that
+    drift in the release-only passes turned its friction round from one step to the next.
+    A faster reversal is followed, so friction never keeps pushing a point along its
+    motion.
     """
     n = geom.normal
     fn = jnp.sum(force * n, -1)

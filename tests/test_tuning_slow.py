@@ -5,7 +5,6 @@ The gradient test compiles four rollouts of the walking program (the plain one, 
 anchors, forward mode and checkpointed reverse mode): several minutes on a loaded 2-core
 CPU."""
 
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -131,9 +130,10 @@ def test_return_probe_tells_the_stable_step_from_a_gait_that_does_not_return():
     # checks) carries 1e-4 to about 5e-6 and 1.4e-6 (ratios 0.049, 0.014; 2026-12-21). The
     # same step with `time_in_air` 0.55 s (its 20 s walk blew up at 10.2 s, README "The
     # return probe") finds no touch-down along the first direction, and along the second
-    # ends 6.0e5 times as far off as it started (ratios 1e6 and 6.0e5, 2026-12-23). Until the sliding directions' drift
-    # rule (2026-12-23) this test used the tuned gait (`walk_tuned_time_in_air.json`,
-    # ratios 255 and 2.3); with the rule it measures 0.29 and 1.10.
+    # ends 6.0e5 times as far off as it started (ratios 1e6 and 6.0e5, 2026-12-23). Until
+    # the sliding directions' drift rule (2026-12-23) this test used the tuned gait
+    # (`walk_tuned_time_in_air.json`, ratios 255 and 2.3); with the rule it measures 0.29
+    # and 1.10.
     from controllers.biped_run import setup
 
     _, program = setup()
