@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._assembly import assemble, make_instant
-from ._contact import (EDGE_FAR, HOLD, OFF, SLIDE, SPEED_TOL, STICK, TOUCH_TOL, contact_geometry,
+from ._contact import (EDGE_FAR, FORCE_TOL, HOLD, OFF, SLIDE, SPEED_TOL, STICK, TOUCH_TOL, contact_geometry,
                        contact_kinematic_rows, force_selector, mode_rows, point_velocity_after, slot_centres,
                        update_modes)
 from ._integrate import advance, advance_rows
@@ -111,24 +111,35 @@ def solve_contacts(model, equations, state, params, dt, *, impulse=False, vn_tar
 
     def search(sol1, nxt1, nsdir1):
         frozen = jax.lax.stop_gradient(fixed)
+        # The last pass whose contacts all pushed (`_sound`): where the release-only passes
+        # end with nothing pushing while held points sink (`_support_lost`), the step takes it.
+        good0 = jax.tree.map(lambda a, b: jnp.where(_sound(model, layout, geom, nxt0, sol1), a, b),
+                             (nxt0, nsdir0, sol1), (mode0, state.contact_dir, sol0))
+        found0 = _sound(model, layout, geom, nxt0, sol1) | _sound(model, layout, geom, mode0, sol0)
 
         def one(carry):
             # `mode, sdir` solved in the last pass (`s1`), `m2, d2` in the one before (`s2`).
-            i, mode, sdir, nxt, nsdir, (m2, d2, s2, s1) = carry
+            i, mode, sdir, nxt, nsdir, (m2, d2, s2, s1), (good, found) = carry
             # Passes that flip between two mode sets solve the same rows again two passes
             # later (same modes, same directions where a slot slides): reuse that solution.
             same = jnp.all(nxt == m2) & jnp.all((nxt != SLIDE) | jnp.all(nsdir == d2, -1))
             sol = jax.lax.cond(same, lambda _: s2, lambda _: _solve_pass(model, frozen, nxt, nsdir), None)
             n2, dn = _update_pass(model, layout, frozen, hold, nxt, nsdir, engages(i), sol)
-            return i + 1, nxt, nsdir, n2, dn, (mode, sdir, s1, sol)
+            ok = _sound(model, layout, geom, nxt, sol)
+            good = jax.tree.map(lambda a, b: jnp.where(ok, a, b), (nxt, nsdir, sol), good)
+            return i + 1, nxt, nsdir, n2, dn, (mode, sdir, s1, sol), (good, found | ok)
 
         def unsettled(carry):
-            i, mode, _, nxt, _, _ = carry
+            i, mode, _, nxt, _, _, _ = carry
             return (i < n_passes) & jnp.any(nxt != mode)
 
         memo = (mode0, state.contact_dir, sol0, sol1)
-        start = jax.lax.stop_gradient((jnp.int32(2), nxt0, nsdir0, nxt1, nsdir1, memo))
-        i, mode, sdir, _, _, memo = jax.lax.while_loop(unsettled, one, start)
+        start = jax.lax.stop_gradient((jnp.int32(2), nxt0, nsdir0, nxt1, nsdir1, memo, (good0, found0)))
+        i, mode, sdir, _, _, memo, (good, found) = jax.lax.while_loop(unsettled, one, start)
+        if hold is not None:
+            back = found & _support_lost(model, layout, geom, hold, mode, memo[3], fixed[5])
+            mode, sdir, last = jax.tree.map(lambda a, b: jnp.where(back, a, b), good, (mode, sdir, memo[3]))
+            memo = (*memo[:3], last)
         # The pass at index 2 used the second pass's directions: keep their derivatives.
         # Later passes' directions come out of the loop without any: take their derivatives
         # from the update of the pass before the last (solved again under differentiation),
@@ -151,6 +162,23 @@ def solve_contacts(model, equations, state, params, dt, *, impulse=False, vn_tar
     sol, mode, nxt, nsdir = jax.lax.cond(jnp.all(nxt0 == mode0), lambda _: (sol0, mode0, nxt0, nsdir0), second, None)
     settled = jnp.all(nxt == mode)
     return sol, inst, geom, jnp.where(settled, mode, nxt), nsdir, settled
+
+
+def _sound(model, layout, geom, mode, sol):
+    """Whether a pass's solution has a contact pushing and none pulling."""
+    fn = jnp.sum(_contact_forces(model, layout, sol.x) * geom.normal, -1)
+    active = (mode == STICK) | (mode == SLIDE)
+    return jnp.any(active & (fn > FORCE_TOL)) & ~jnp.any(active & (fn < -FORCE_TOL))
+
+
+def _support_lost(model, layout, geom, hold, mode, sol, h):
+    """Whether the passes ended with no contact pushing while a point the controller
+    holds down touches the terrain and would sink into it over the step."""
+    fn = jnp.sum(_contact_forces(model, layout, sol.x) * geom.normal, -1)
+    active = (mode == STICK) | (mode == SLIDE)
+    vn = jnp.sum(point_velocity_after(geom, sol.acc, h, model) * geom.normal, -1)
+    sinks = hold & (mode == OFF) & (geom.dist < TOUCH_TOL) & (vn < -SPEED_TOL)
+    return ~jnp.any(active & (fn > FORCE_TOL)) & jnp.any(sinks)
 
 
 def _pass(model, layout, fixed, hold, mode, sdir, engage):

@@ -58,3 +58,45 @@ def test_the_swing_foot_lifts_and_strikes(launch):
     assert np.all(mode[mid, right] == OFF)
     assert np.asarray(traj.touchdown)[:, right].any()
     assert float(jnp.min(traj.pos[:, model.body_index("torso"), 2])) > 1.2  # upright
+
+
+def test_a_landing_whose_passes_drop_every_support_keeps_the_last_pass_that_pushed(monkeypatch):
+    """The crouched gait with `time_in_air` 0.73875 s lands its right foot flat at 3.2406 s.
+    In the rest of that step the passes flip a left toe corner between stick and slide,
+    and the release-only passes then let the last pushing corner go: nothing pushed, every
+    HOLD released, and the figure stepped in free fall with its feet sinking. It blew up
+    at 5.52 s, where `time_in_air` 3e-5 s either side walks on. The step now takes the
+    last pass whose contacts all pushed (`_events._support_lost`)."""
+    import dataclasses
+
+    import jax
+
+    import newtonjax._events as E
+    from newtonjax._contact import SLIDE, STICK
+
+    model = nj.load_model("biped")
+    prog = walking_program(model)
+    p = jax.tree.map(lambda x: jnp.asarray(x, float),
+                     dataclasses.replace(WalkParams(), launch_time=2.5, step_length=0.25))
+    n = 3240  # the step after it is the landing's
+
+    @jax.jit
+    def to_landing(tia, hd):
+        q = dataclasses.replace(p, time_in_air=tia, height_drop=hd)
+        return prog.rollout(prog.init_state(q), n, 1e-3, q)[0], q
+
+    state, q = to_landing(0.7387455781498913, 0.17128999451512206)
+    assert np.all(np.asarray(state.contact_mode)[:4] != OFF)  # the left foot stands
+    new, info = jax.jit(lambda s: prog.step(s, 1e-3, q))(state)
+    right = np.asarray(model.contact_bodies[0]) == model.body_index("right_foot")
+    mode = np.asarray(info.contact_mode)
+    fn = np.asarray(info.contact_force)[:, 2]
+    assert np.asarray(info.touchdown)[right].all()  # the heel corners land...
+    active = (mode == STICK) | (mode == SLIDE)
+    assert np.any(active & (fn > 1.0)) and fn.min() >= -1e-9  # ...and the feet still push
+    assert np.all(mode != OFF)
+    # Without the rule (the passes' own last solution), the same step ends with every
+    # contact off: the case the rule is for.
+    monkeypatch.setattr(E, "_support_lost", lambda *a: jnp.asarray(False))
+    _, old = jax.jit(lambda s: prog.step(s, 1e-3, q))(state)
+    assert np.all(np.asarray(old.contact_mode) == OFF)
