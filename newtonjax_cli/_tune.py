@@ -54,7 +54,7 @@ def cmd_tune(args) -> int:
     t0 = time.perf_counter()
     result = tune(cfg.objective, cfg.space, cfg.params0, solver=cfg.solver, stages=cfg.stages, rtol=cfg.rtol,
                   atol=cfg.atol, autodiff=cfg.autodiff, progress=not args.quiet, key_metrics=names,
-                  history_path=files["history.json"], resume=resume, simplex=cfg.simplex,
+                  history_path=files["history.json"], resume=resume, simplex=cfg.simplex, step=cfg.step,
                   host_terms=cfg.host_terms)
     tune_time = time.perf_counter() - t0
     # Before and after on the final horizon (the first iterations may have run on shorter ones).

@@ -240,3 +240,19 @@ def test_threads_benchmark_runs_both_settings_and_compares_the_motion(tmp_path):
     bad = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "threads.py"), "--scenes", "nope"],
                          capture_output=True, text=True, cwd=ROOT)
     assert bad.returncode == 2 and "tree9" in bad.stderr
+
+
+def test_param_scan_reads_value_ranges_and_counts_a_touch_down_only_after_the_foot_was_off():
+    scan = _load("bench_param_scan", ROOT / "benchmarks" / "param_scan.py")
+    assert scan.values_arg("0.1:0.2:0.05") == [0.1, 0.15, 0.2]
+    assert scan.values_arg("0.5,0.7") == [0.5, 0.7]
+    t = np.arange(0.0, 0.3, 0.01)
+    down = np.zeros((t.size, 2), int)
+    down[:5] = 1         # standing at the start: no touch-down
+    down[6:8] = 1        # back down 10 ms after lifting: too soon to count
+    down[20:] = 1        # down again 120 ms after: a touch-down
+    td = np.zeros((t.size, 2), bool)
+    td[20] = True
+    td_time = np.where(td, 0.195, 0.0)
+    out = scan.touchdowns(t, np.linspace(0.0, 1.0, t.size), down, td, td_time)
+    assert [(i, tt) for i, tt, _ in out] == [(20, 0.195)]

@@ -84,7 +84,7 @@ class Rosenbrock(eqx.Module):
 SPACE2 = tuning.ParamSpace(Two(a=-1.0, b=1.0), [tuning.Bounded("a"), tuning.Bounded("b")])
 
 
-@pytest.mark.parametrize("solver", ["bfgs", "lm", "nelder_mead"])  # lbfgsb: test_tuning_slow.py
+@pytest.mark.parametrize("solver", ["bfgs", "lm", "nelder_mead"])  # lbfgsb: test_tuning_slow.py; normalized_gd: below
 def test_every_solver_lowers_the_loss(solver):
     res = tuning.tune(Rosenbrock(), SPACE2, solver=solver, max_steps=40, progress=False)
     start = res.history[0]["loss"]
@@ -100,6 +100,42 @@ def test_forward_mode_tuning_follows_the_reverse_mode_path(solver):
     bwd, fwd = ([e["loss"] for e in r.history] for r in runs)
     assert len(bwd) == len(fwd) and bwd[-1] < 0.5 * bwd[0]
     np.testing.assert_allclose(fwd, bwd, rtol=1e-9)
+
+
+class Cliff(eqx.Module):
+    """A round bowl in (a, b) with a step 0.01 high and 1e-11 wide right at the start
+    (a = -1): like a walk's loss at a fall, its gradient there (about 1e9) says nothing
+    of the loss a step away, though its direction does."""
+
+    scenario: _Scn = _Scn()
+
+    def with_steps(self, n):
+        return self
+
+    def loss(self, p, args=None):
+        loss = (p.a - 1.0) ** 2 + (p.b - 1.0) ** 2 - 0.01 * jnp.tanh(1e11 * (p.a + 1.0))
+        return loss, {"loss": loss, "metrics": {"a": p.a, "b": p.b}}
+
+
+def test_normalized_gradient_descent_takes_steps_of_the_set_length_where_bfgs_takes_none():
+    runs = {s: tuning.tune(Cliff(), SPACE2, solver=s, max_steps=12, progress=False,
+                           **({"step": 0.5} if s == "normalized_gd" else {})) for s in ("bfgs", "normalized_gd")}
+    bfgs, gd = runs["bfgs"], runs["normalized_gd"]
+    assert bfgs.history[0]["grad_norm"] > 1e8  # the ripple's slope
+    # BFGS's first trial is -grad (1e9 long) and Armijo's test asks the loss to fall by a
+    # tenth of what that slope predicts: no halving gets there.
+    assert bfgs.loss == pytest.approx(bfgs.history[0]["loss"])
+    # Normalised descent: the first trial step is 0.5 long along -grad / |grad|, the next
+    # ones double (at most to 1) after an accepted step and halve after a rejected one.
+    z = [np.asarray(e["z"]) for e in gd.history if e["accepted"]]
+    assert np.linalg.norm(z[1] - z[0]) == pytest.approx(0.5, rel=1e-9)
+    assert gd.loss < 0.01 * gd.history[0]["loss"]
+    # Steepest descent zigzags down Rosenbrock's valley (3.89 after 40 steps from 4); on
+    # the round bowl it goes straight in.
+    bowl = tuning.tune(Rosenbrock(bowl=True), SPACE2, solver="normalized_gd", max_steps=20, progress=False)
+    assert bowl.loss < 1e-3 * bowl.history[0]["loss"]
+    with pytest.raises(ValueError, match="step is normalized_gd's"):
+        tuning.tune(Rosenbrock(), SPACE2, solver="bfgs", step=0.5, progress=False)
 
 
 def test_forward_jacobian_keeps_only_the_jacobian_for_the_linear_map():
@@ -314,6 +350,8 @@ def test_committed_configs_load():
     for path in walks:
         cfg = load_config(path)  # every committed config loads as it stands
         assert cfg.name == "walk" and cfg.space.names
+    gd = load_config(root / "tune_walk_crouch_gd.toml")
+    assert gd.solver == "normalized_gd" and gd.step == 1.0 and gd.autodiff == "fwd"
     crouch_bfgs = load_config(root / "tune_walk_crouch_bfgs_truncated.toml").objective.scenario
     assert crouch_bfgs.stop_at_fall and crouch_bfgs.truncate and crouch_bfgs.checkpoint == 500
     stable = load_config(root / "tune_walk_stable.toml")  # the return probe from its second stage
@@ -438,6 +476,12 @@ def test_config_errors_name_the_entry():
         config_from_dict(bad)
     with pytest.raises(ValueError, match=r"\[solver\] name must be one of"):
         config_from_dict(dict(ARM_CONFIG, solver={"name": "adam"}))
+    gd = config_from_dict(dict(ARM_CONFIG, solver={"name": "normalized_gd", "step": 0.3}))
+    assert gd.solver == "normalized_gd" and gd.step == 0.3
+    with pytest.raises(ValueError, match=r"\[solver\] step is normalized_gd's trial step; solver 'bfgs'"):
+        config_from_dict(dict(ARM_CONFIG, solver={"name": "bfgs", "step": 0.3}))
+    with pytest.raises(ValueError, match=r"\[solver\] step must be positive"):
+        config_from_dict(dict(ARM_CONFIG, solver={"name": "normalized_gd", "step": -1.0}))
 
 
 # --- vmap and sharding ----------------------------------------------------------------------

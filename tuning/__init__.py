@@ -45,6 +45,7 @@ from ._stability import spectral_radius as spectral_radius
 from ._stability import tangent_jacobian as tangent_jacobian
 from ._stability import touchdown_sections as touchdown_sections
 from ._tune import SOLVERS as SOLVERS
+from ._tune import NormalizedGradientDescent as NormalizedGradientDescent
 from ._tune import Stage as Stage
 from ._tune import TuneResult as TuneResult
 from ._tune import format_progress as format_progress

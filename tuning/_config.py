@@ -25,12 +25,13 @@ speed = { target = 0.2, scale = 0.05 }
 fall = { kind = "max", target = 0.0, scale = 0.1, weight = 10.0 }
 
 [solver]
-name = "bfgs"          # bfgs | lm | nelder_mead | lbfgsb
+name = "bfgs"          # bfgs | lm | nelder_mead | lbfgsb | normalized_gd
 max_steps = 20
 rtol = 1e-5
 atol = 1e-6
 autodiff = "bwd"       # bwd | fwd
 simplex = 0.5          # nelder_mead only: initial step along each unconstrained coordinate
+# step = 1.0           # normalized_gd only: its first trial step's length (unconstrained coordinates)
 
 # [probe]              # optional, walk with nelder_mead only: the return probe (`tuning.ReturnProbe`)
 # strides = 2          # probe the state at the foot's 2nd touch-down
@@ -129,6 +130,7 @@ class TuneConfig:
     data: dict
     simplex: float | None = None
     host_terms: tuple = ()
+    step: float | None = None
 
 
 def _err(path, where, msg):
@@ -237,14 +239,17 @@ def config_from_dict(data: Mapping, path="<config>") -> TuneConfig:
         except ValueError as e:
             raise _err(path, "objective", str(e)) from None
     sol = dict(data.get("solver", {}))
-    extra = set(sol) - {"name", "max_steps", "rtol", "atol", "autodiff", "simplex"}
+    extra = set(sol) - {"name", "max_steps", "rtol", "atol", "autodiff", "simplex", "step"}
     if extra:
         raise _err(path, "solver", f"unknown keys {sorted(extra)} (allowed: name, max_steps, rtol, atol, autodiff, "
-                                   "simplex)")
+                                   "simplex, step)")
     simplex = None if "simplex" not in sol else _number(path, "solver", "simplex", sol["simplex"], positive=True)
     solver = str(sol.get("name", "bfgs"))
     if solver not in SOLVERS:
         raise _err(path, "solver", f"name must be one of {', '.join(SOLVERS)}, not {solver!r}")
+    step = None if "step" not in sol else _number(path, "solver", "step", sol["step"], positive=True)
+    if step is not None and solver != "normalized_gd":
+        raise _err(path, "solver", f"step is normalized_gd's trial step; solver {solver!r} does not take one")
     autodiff = str(sol.get("autodiff", "bwd"))
     if autodiff not in ("bwd", "fwd"):
         raise _err(path, "solver", f"autodiff must be 'bwd' or 'fwd', not {autodiff!r}")
@@ -276,7 +281,7 @@ def config_from_dict(data: Mapping, path="<config>") -> TuneConfig:
     return TuneConfig(pathlib.Path(path), name, Objective(scenario, terms), space, params0, solver, max_steps,
                       _number(path, "solver", "rtol", sol.get("rtol", 1e-5), positive=True),
                       _number(path, "solver", "atol", sol.get("atol", 1e-6), positive=True), autodiff, tuple(stages),
-                      vs, dict(data), simplex, host_terms)
+                      vs, dict(data), simplex, host_terms, step)
 
 
 def _probe(path, spec, name, solver, program, dt, pushes):

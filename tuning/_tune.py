@@ -1,5 +1,6 @@
 """`tune`: the gain-tuning loop. An optimistix solver (BFGS by default, Levenberg-Marquardt
-on the residual form, Nelder-Mead without gradients) or jaxopt's L-BFGS-B, stepped one
+on the residual form, Nelder-Mead without gradients, normalised gradient descent built from
+optimistix's parts) or jaxopt's L-BFGS-B, stepped one
 iteration at a time so that each one is reported (loss, gradient norm, key metrics) and
 recorded in a history that can be saved and resumed; horizon continuation runs stages of
 growing rollouts, each starting where the last ended.
@@ -28,7 +29,7 @@ import optimistix as optx
 from ._objective import Objective
 from ._space import ParamSpace, all_fields
 
-SOLVERS = ("bfgs", "lm", "nelder_mead", "lbfgsb")
+SOLVERS = ("bfgs", "lm", "nelder_mead", "lbfgsb", "normalized_gd")
 
 
 class Stage(eqx.Module):
@@ -57,7 +58,58 @@ class TuneResult(eqx.Module):
     wall_time: float = eqx.field(static=True)
 
 
-def _solver(name: str, rtol: float, atol: float, simplex: float | None = None):
+class _DecreaseState(eqx.Module):
+    step_size: jax.Array
+
+
+class _Decrease(optx.AbstractSearch):
+    """A trial step is accepted when the loss falls at all. The next trial after an
+    accepted step is `grow` times as long (at most `step_max`), after a rejected one
+    `shrink` times. Armijo's test (BFGS's line search) asks the loss to fall by a fraction
+    of what the gradient predicts; through a walk's heel strikes and falls the gradient's
+    size says nothing about the loss a step away (3.9e10 at the crouched problem's start,
+    whose loss is 8190), so that test rejects every step the halvings reach."""
+
+    step_init: float = 1.0
+    step_max: float = 2.0
+    grow: float = 2.0
+    shrink: float = 0.5
+
+    def init(self, y, f_info_struct):
+        return _DecreaseState(jnp.asarray(self.step_init, float))
+
+    def step(self, first_step, y, y_eval, f_info, f_eval_info, state):
+        accept = first_step | (f_eval_info.as_min() < f_info.as_min())
+        size = jnp.where(first_step, state.step_size,
+                         jnp.where(accept, jnp.minimum(self.grow * state.step_size, self.step_max),
+                                   self.shrink * state.step_size))
+        return size, accept, optx.RESULTS.successful, _DecreaseState(size)
+
+
+class NormalizedGradientDescent(optx.AbstractGradientDescent):
+    """Steepest descent with steps of a set length along -grad / |grad| in the
+    unconstrained coordinates (`_Decrease`: doubled after an accepted step, up to
+    `step_max`, halved after a rejected one). Only the gradient's direction is used, so a
+    gradient inflated by a fall or a heel strike does not shrink the step to nothing, as
+    Armijo's test does."""
+
+    rtol: float
+    atol: float
+    norm: Callable
+    descent: optx.SteepestDescent
+    search: _Decrease
+
+    def __init__(self, rtol: float, atol: float, step: float = 1.0, step_max: float | None = None):
+        if not (step > 0 and math.isfinite(step)):
+            raise ValueError(f"step must be a positive number, got {step!r}")
+        self.rtol, self.atol, self.norm = rtol, atol, optx.max_norm
+        self.descent = optx.SteepestDescent(norm=optx.two_norm)
+        self.search = _Decrease(step_init=float(step), step_max=float(2.0 * step if step_max is None else step_max))
+
+
+def _solver(name: str, rtol: float, atol: float, simplex: float | None = None, step: float | None = None):
+    if name == "normalized_gd":
+        return NormalizedGradientDescent(rtol, atol, 1.0 if step is None else step)
     if name == "bfgs":
         return optx.BFGS(rtol=rtol, atol=atol)
     if name == "lm":
@@ -120,7 +172,7 @@ def tune(objective: Objective, space: ParamSpace, params0=None, *, solver: str =
          stages: Sequence[Stage] | None = None, max_steps: int = 20, rtol: float = 1e-5, atol: float = 1e-6,
          autodiff: str = "bwd", progress: bool | Callable[[dict], None] = True,
          key_metrics: Sequence[str] = (), history_path=None, resume=None, max_rejections: int = 20,
-         simplex: float | None = None, host_terms: Sequence[Callable] = ()) -> TuneResult:
+         simplex: float | None = None, host_terms: Sequence[Callable] = (), step: float | None = None) -> TuneResult:
     """Tune the parameters `space` names to minimise `objective`.
 
     **Arguments:**
@@ -130,7 +182,8 @@ def tune(objective: Objective, space: ParamSpace, params0=None, *, solver: str =
         dict of them); default `space.base`. The untuned fields are always `space.base`'s.
     - `solver`: "bfgs" (optimistix BFGS, default), "lm" (optimistix Levenberg-Marquardt on
         `objective.residuals`), "nelder_mead" (optimistix, gradient-free), "lbfgsb"
-        (jaxopt L-BFGS-B on the bounded values, `tuning._jaxopt`).
+        (jaxopt L-BFGS-B on the bounded values, `tuning._jaxopt`), "normalized_gd"
+        (`NormalizedGradientDescent`: steps of length `step` along the gradient's direction).
     - `stages`: horizon continuation (`Stage`s of growing `n_steps`); default one stage of
         the scenario's horizon and `max_steps` iterations.
     - `rtol`, `atol`: the solvers' termination tolerances.
@@ -151,11 +204,16 @@ def tune(objective: Objective, space: ParamSpace, params0=None, *, solver: str =
         float`, with a `name`; e.g. `ReturnProbe`), added to every evaluation's loss and
         recorded as metrics, from the stage a term's `from_stage` attribute names (default
         0: every stage). They have no derivative: Nelder-Mead only.
+    - `step`: "normalized_gd"'s first trial step in the unconstrained coordinates (default
+        1; the trial steps then double up to twice this after an accepted step and halve
+        after a rejected one).
 
     **Returns:** a `TuneResult`.
     """
     if solver not in SOLVERS:
         raise ValueError(f"solver must be one of {SOLVERS}, not {solver!r}")
+    if step is not None and solver != "normalized_gd":
+        raise ValueError(f"step is normalized_gd's trial step; solver {solver!r} does not take one")
     if autodiff not in ("bwd", "fwd"):
         raise ValueError(f"autodiff must be 'bwd' or 'fwd', not {autodiff!r}")
     host_terms = tuple(host_terms)
@@ -190,7 +248,7 @@ def tune(objective: Objective, space: ParamSpace, params0=None, *, solver: str =
         obj = objective.with_steps(stage.n_steps)
         out = _run_stage(obj, space, z, solver, stage, s_index, iteration, rtol, atol, autodiff, report,
                          history, history_path, max_rejections, t_start, simplex,
-                         tuple(t for t in host_terms if s_index >= getattr(t, "from_stage", 0)))
+                         tuple(t for t in host_terms if s_index >= getattr(t, "from_stage", 0)), step)
         z, iteration, evals, reason, best = out
         evaluations += evals
         if reason not in ("converged", "iterations used", "loss below advance_below"):
@@ -356,7 +414,7 @@ def _nm_consistent(state):
 
 
 def _run_stage(obj, space, z, solver_name, stage, s_index, iteration, rtol, atol, autodiff, report, history,
-               history_path, max_rejections, t_start, simplex=None, host_terms=()):
+               history_path, max_rejections, t_start, simplex=None, host_terms=(), step=None):
     """One horizon stage. Returns `(z, next iteration, evaluations, reason, best entry)`."""
     horizon = 0.0 if obj.scenario is None else obj.scenario.seconds
     evals = 0
@@ -390,10 +448,10 @@ def _run_stage(obj, space, z, solver_name, stage, s_index, iteration, rtol, atol
     fn = _Fn(obj, space, use_residuals)
     if solver_name == "nelder_mead":
         fn = _HostEvaluated(fn, host_terms)
-    if autodiff == "fwd" and solver_name in ("bfgs", "lm"):
+    if autodiff == "fwd" and solver_name in ("bfgs", "lm", "normalized_gd"):
         fn = _ForwardJacobian(fn)
-    solver = _solver(solver_name, rtol, atol, simplex)
-    options = {"autodiff_mode": autodiff} if solver_name == "bfgs" else {}
+    solver = _solver(solver_name, rtol, atol, simplex, step)
+    options = {"autodiff_mode": autodiff} if solver_name in ("bfgs", "normalized_gd") else {}
     f_struct, aux_struct = jax.eval_shape(lambda zz: fn(zz, None), z)
     tags = frozenset()
 
@@ -421,9 +479,12 @@ def _run_stage(obj, space, z, solver_name, stage, s_index, iteration, rtol, atol
             z_rec = z_best
         else:
             evals += 1
-            n_acc = int(state.num_accepted_steps)
-            accepted = n_acc > accepted_before or k == 0
-            accepted_before = n_acc
+            if hasattr(state, "num_accepted_steps"):
+                n_acc = int(state.num_accepted_steps)
+                accepted = n_acc > accepted_before or k == 0
+                accepted_before = n_acc
+            else:  # gradient descent's state keeps no count: the point moves when a step is taken
+                accepted = k == 0 or not np.array_equal(np.asarray(z_new), np.asarray(z))
             if use_residuals:
                 res = state.f_info.residual
                 loss = float(jnp.sum(res * res))
@@ -517,4 +578,4 @@ def params_json(params) -> dict[str, float]:
     return all_fields(params)
 
 
-__all__ = ["SOLVERS", "Stage", "TuneResult", "format_progress", "load_history", "params_json", "tune"]
+__all__ = ["NormalizedGradientDescent", "SOLVERS", "Stage", "TuneResult", "format_progress", "load_history", "params_json", "tune"]
