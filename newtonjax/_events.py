@@ -136,10 +136,6 @@ def solve_contacts(model, equations, state, params, dt, *, impulse=False, vn_tar
         memo = (mode0, state.contact_dir, sol0, sol1)
         start = jax.lax.stop_gradient((jnp.int32(2), nxt0, nsdir0, nxt1, nsdir1, memo, (good0, found0)))
         i, mode, sdir, _, _, memo, (good, found) = jax.lax.while_loop(unsettled, one, start)
-        if hold is not None:
-            back = found & _support_lost(model, layout, geom, hold, mode, memo[3], fixed[5])
-            mode, sdir, last = jax.tree.map(lambda a, b: jnp.where(back, a, b), good, (mode, sdir, memo[3]))
-            memo = (*memo[:3], last)
         # The pass at index 2 used the second pass's directions: keep their derivatives.
         # Later passes' directions come out of the loop without any: take their derivatives
         # from the update of the pass before the last (solved again under differentiation),
@@ -148,6 +144,10 @@ def solve_contacts(model, equations, state, params, dt, *, impulse=False, vn_tar
         d_tangent = _direction_tangent(model, layout, fixed, hold, m_prev, d_prev, engages(i - 2))
         sdir = jnp.where(i > 3, sdir + d_tangent, sdir)
         sdir = jnp.where(i == 3, nsdir1, sdir)
+        if hold is not None:  # taken with its own directions (their derivatives held)
+            back = found & _support_lost(model, layout, geom, hold, mode, memo[3], fixed[5])
+            mode, sdir, last = jax.tree.map(lambda a, b: jnp.where(back, a, b), good, (mode, sdir, memo[3]))
+            memo = (*memo[:3], last)
         # The last pass solved under the settled modes (`memo[3]`); its derivatives come
         # from that solve differentiated again, which only runs under differentiation.
         sol = _settled_solve(model, fixed, mode, sdir, memo[3])
