@@ -36,7 +36,7 @@ jax.config.update("jax_enable_x64", True)
 import newtonjax as nj  # noqa: E402
 from controllers.biped_run import params_from_json, setup  # noqa: E402
 from tuning import metrics as M  # noqa: E402
-from tuning._stability import MIN_AIR, _foot_slots  # noqa: E402
+from tuning._stability import MIN_AIR, _foot_slots, touchdown_mask  # noqa: E402
 
 
 def values_arg(text: str) -> list[float]:
@@ -50,15 +50,10 @@ def values_arg(text: str) -> list[float]:
 
 def touchdowns(t, foot_x, mode, td, td_time):
     """`(record, isolated time, foot x)` of each touch-down of the foot (its slots all off
-    for MIN_AIR before)."""
-    down = np.any(mode != 0, axis=1)
-    last, out = -np.inf, []
-    for i in range(1, len(t)):
-        if down[i] and not down[i - 1] and t[i - 1] - last >= MIN_AIR - 1e-9:
-            out.append((i, float(np.min(np.where(td[i], td_time[i], np.inf))), float(foot_x[i])))
-        if down[i]:
-            last = t[i]
-    return out
+    for MIN_AIR before: `tuning._stability.touchdown_mask`, the rule `BipedStrideMap` uses)."""
+    strike = np.asarray(touchdown_mask(np.any(mode != 0, axis=1), t, MIN_AIR))
+    return [(int(i), float(np.min(np.where(td[i], td_time[i], np.inf))), float(foot_x[i]))
+            for i in np.flatnonzero(strike)]
 
 
 def main(argv=None) -> int:

@@ -113,9 +113,9 @@ def solve_contacts(model, equations, state, params, dt, *, impulse=False, vn_tar
         frozen = jax.lax.stop_gradient(fixed)
         # The last pass whose contacts all pushed (`_sound`): where the release-only passes
         # end with nothing pushing while held points sink (`_support_lost`), the step takes it.
-        good0 = jax.tree.map(lambda a, b: jnp.where(_sound(model, layout, geom, nxt0, sol1), a, b),
-                             (nxt0, nsdir0, sol1), (mode0, state.contact_dir, sol0))
-        found0 = _sound(model, layout, geom, nxt0, sol1) | _sound(model, layout, geom, mode0, sol0)
+        sound1 = _sound(model, layout, geom, nxt0, sol1)
+        good0 = jax.tree.map(lambda a, b: jnp.where(sound1, a, b), (nxt0, nsdir0, sol1), (mode0, state.contact_dir, sol0))
+        found0 = sound1 | _sound(model, layout, geom, mode0, sol0)
 
         def one(carry):
             # `mode, sdir` solved in the last pass (`s1`), `m2, d2` in the one before (`s2`).
@@ -164,21 +164,25 @@ def solve_contacts(model, equations, state, params, dt, *, impulse=False, vn_tar
     return sol, inst, geom, jnp.where(settled, mode, nxt), nsdir, settled
 
 
-def _sound(model, layout, geom, mode, sol):
-    """Whether a pass's solution has a contact pushing and none pulling."""
+def _pushes_pulls(model, layout, geom, mode, sol):
+    """Whether any contact on (stick or slide) in a pass's solution pushes, and any pulls."""
     fn = jnp.sum(_contact_forces(model, layout, sol.x) * geom.normal, -1)
     active = (mode == STICK) | (mode == SLIDE)
-    return jnp.any(active & (fn > FORCE_TOL)) & ~jnp.any(active & (fn < -FORCE_TOL))
+    return jnp.any(active & (fn > FORCE_TOL)), jnp.any(active & (fn < -FORCE_TOL))
+
+
+def _sound(model, layout, geom, mode, sol):
+    """Whether a pass's solution has a contact pushing and none pulling."""
+    pushes, pulls = _pushes_pulls(model, layout, geom, mode, sol)
+    return pushes & ~pulls
 
 
 def _support_lost(model, layout, geom, hold, mode, sol, h):
     """Whether the passes ended with no contact pushing while a point the controller
     holds down touches the terrain and would sink into it over the step."""
-    fn = jnp.sum(_contact_forces(model, layout, sol.x) * geom.normal, -1)
-    active = (mode == STICK) | (mode == SLIDE)
     vn = jnp.sum(point_velocity_after(geom, sol.acc, h, model) * geom.normal, -1)
     sinks = hold & (mode == OFF) & (geom.dist < TOUCH_TOL) & (vn < -SPEED_TOL)
-    return ~jnp.any(active & (fn > FORCE_TOL)) & jnp.any(sinks)
+    return ~_pushes_pulls(model, layout, geom, mode, sol)[0] & jnp.any(sinks)
 
 
 def _pass(model, layout, fixed, hold, mode, sdir, engage):

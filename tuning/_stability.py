@@ -286,6 +286,17 @@ MIN_AIR = 0.05
 MIN_STRIDE_STEPS = 200
 
 
+def touchdown_mask(down, t, min_air: float = MIN_AIR):
+    """Per record, whether a foot touched down there: `down` (T,) says whether any of its
+    slots is on, `t` (T,) the records' times; a touch-down counts after the foot was off
+    for at least `min_air` (s)."""
+    down, t = jnp.asarray(down, bool), jnp.asarray(t)
+    # The time of the last record, up to each one, with the foot down (-inf before any).
+    last_down = jax.lax.associative_scan(jnp.maximum, jnp.where(down, t, -jnp.inf))
+    aired = t[:-1] - last_down[:-1] >= min_air - 1e-9  # the records before each one off that long
+    return jnp.concatenate([jnp.zeros(1, bool), down[1:] & ~down[:-1] & aired])
+
+
 def touchdown_sections(model, traj, side: str = "right", count: int = 2, from_end: bool = False,
                        min_air: float = MIN_AIR):
     """The section vectors (`body_vector`, x relative to the foot's body) at touch-downs of
@@ -297,11 +308,7 @@ def touchdown_sections(model, traj, side: str = "right", count: int = 2, from_en
     states do."""
     slots = _foot_slots(model, side)
     down = jnp.any(traj.contact_mode[:, slots] != 0, axis=1)
-    t = jax.lax.stop_gradient(jnp.asarray(traj.t))
-    # The time of the last record, up to each one, with the foot down (-inf before any).
-    last_down = jax.lax.associative_scan(jnp.maximum, jnp.where(down, t, -jnp.inf))
-    aired = t[:-1] - last_down[:-1] >= min_air - 1e-9  # the records before each one off that long
-    strike = jnp.concatenate([jnp.zeros(1, bool), down[1:] & ~down[:-1] & aired])
+    strike = touchdown_mask(down, jax.lax.stop_gradient(jnp.asarray(traj.t)), min_air)
     T = strike.shape[0]
     idx = jnp.arange(T)
     order = jnp.where(strike, idx if not from_end else T - 1 - idx, T + idx)
