@@ -4,6 +4,7 @@ report's target verdicts. The timings themselves are not asserted (the machine i
 
 import importlib.util
 import json
+import os
 import pathlib
 import sys
 
@@ -256,3 +257,27 @@ def test_param_scan_reads_value_ranges_and_counts_a_touch_down_only_after_the_fo
     td_time = np.where(td, 0.195, 0.0)
     out = scan.touchdowns(t, np.linspace(0.0, 1.0, t.size), down, td, td_time)
     assert [(i, tt) for i, tt, _ in out] == [(20, 0.195)]
+
+
+def test_thunk_counts_charge_every_thunk_to_a_function_and_the_contact_scenes_run_more(tmp_path):
+    """`benchmarks/thunks.py` end to end on a few steps (in a child: it wraps newtonjax's
+    functions in named scopes): every counted thunk is charged to exactly one row, the
+    contact stage's functions appear only in the scenes with contact points, and those
+    scenes execute more thunks a step than the tree without contact."""
+    import subprocess
+
+    out = tmp_path / "thunks.json"
+    p = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "thunks.py"), "--steps", "20", "--chunk", "10",
+                        "--json", str(out)], capture_output=True, text=True, cwd=ROOT,
+                       env={**os.environ, "PJRT_NPROC": "1"})
+    assert p.returncode == 0, p.stderr[-2000:]
+    scenes = json.loads(out.read_text())["scenes"]
+    free, reach, soles = (scenes[k] for k in ("no contact", "8 points, floor out of reach", "8 points, soles on floor"))
+    for r in scenes.values():
+        assert r["steps"] == 20
+        assert sum(r["by_function"].values()) == pytest.approx(r["thunks_per_step"], rel=1e-12)
+    contact_rows = lambda r: [k for k in r["by_function"] if "contact_step" in k or "solve_contacts" in k]  # noqa: E731
+    assert not contact_rows(free) and contact_rows(reach) and contact_rows(soles)
+    assert reach["thunks_per_step"] > free["thunks_per_step"]
+    assert soles["thunks_per_step"] >= reach["thunks_per_step"]
+    assert "| 8 points, soles on floor |" in p.stdout
