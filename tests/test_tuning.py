@@ -352,6 +352,9 @@ def test_committed_configs_load():
         assert cfg.name == "walk" and cfg.space.names
     gd = load_config(root / "tune_walk_crouch_gd.toml")
     assert gd.solver == "normalized_gd" and gd.step == 1.0 and gd.autodiff == "fwd"
+    cont = load_config(root / "tune_walk_crouch_gd_continuation.toml")  # its first horizon short of the fall
+    assert cont.solver == "normalized_gd" and cont.params0 == gd.params0
+    assert [(s.n_steps, s.advance_below) for s in cont.stages] == [(4000, 5.0), (5000, None)]
     crouch_bfgs = load_config(root / "tune_walk_crouch_bfgs_truncated.toml").objective.scenario
     assert crouch_bfgs.stop_at_fall and crouch_bfgs.truncate and crouch_bfgs.checkpoint == 500
     stable = load_config(root / "tune_walk_stable.toml")  # the return probe from its second stage
