@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import sys
 import time
@@ -35,6 +34,7 @@ jax.config.update("jax_enable_x64", True)
 
 import newtonjax as nj  # noqa: E402
 from controllers.biped_run import params_from_json, setup  # noqa: E402
+from newtonjax._output import save_json  # noqa: E402
 from tuning import metrics as M  # noqa: E402
 from tuning._stability import MIN_AIR, _foot_slots, touchdown_mask  # noqa: E402
 
@@ -107,10 +107,9 @@ def main(argv=None) -> int:
               f"{', '.join(f'{x:.4f}' for x in row['touchdowns'])} s, stride speeds "
               f"{', '.join(f'{x:.5f}' for x in speeds)} m/s, torso min {tz.min():.3f} m"
               + (", BLEW UP" if blown else ""), flush=True)
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"params": args.params, "set": args.set, "param": args.param, "seconds": args.seconds,
-                       "rows": rows}, f, indent=1)
+    if args.json:  # written whole or not at all
+        save_json(args.json, {"params": args.params, "set": args.set, "param": args.param, "seconds": args.seconds,
+                              "rows": rows}, force=True)
     return 0
 
 

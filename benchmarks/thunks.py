@@ -90,8 +90,9 @@ def count_thunks(model, n_steps, chunk, functions, depth):
     compiled = jax.jit(lambda s: nj.rollout(model, s, chunk, DT)).lower(state).compile()
     names = op_names(compiled.as_text())
     jax.block_until_ready(compiled(state))
+    n_chunks = -(-n_steps // chunk)
     thunks, touchdowns = [], 0
-    for _ in range(-(-n_steps // chunk)):
+    for _ in range(n_chunks):
         with tempfile.TemporaryDirectory() as tmp:
             with jax.profiler.trace(tmp):
                 state, traj = jax.block_until_ready(compiled(state))
@@ -100,7 +101,7 @@ def count_thunks(model, n_steps, chunk, functions, depth):
                 events = json.load(fh)["traceEvents"]
         thunks += [e["name"] for e in events if e.get("ph") == "X" and not e["name"].startswith(NOT_THUNKS)]
         touchdowns += int(np.asarray(traj.touchdown[1:]).sum()) if model.n_contacts else 0
-    n = -(-n_steps // chunk) * chunk
+    n = n_chunks * chunk
     by_path = collections.Counter()
     for name in thunks:
         scopes = [p for p in names.get(name, "").split("/") if p in functions]
@@ -112,8 +113,8 @@ def count_thunks(model, n_steps, chunk, functions, depth):
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--steps", type=int, default=2000, help="steps per scene (rounded up to whole chunks)")
-    parser.add_argument("--chunk", type=int, default=500,
-                        help="steps per traced rollout (a trace holds at most a million events: about 1400 soles steps)")
+    parser.add_argument("--chunk", type=int, default=500, help="steps per traced rollout (a trace holds at most "
+                        "a million events: about 1400 soles steps)")
     parser.add_argument("--depth", type=int, default=3, help="innermost newtonjax functions named per row")
     parser.add_argument("--rows", type=int, default=25, help="rows of the breakdown printed")
     parser.add_argument("--json", metavar="FILE", help="also write the results as JSON")
@@ -143,7 +144,8 @@ def main(argv=None):
     for p in paths[:args.rows]:
         print(f"| {p} | " + " | ".join(f"{r['by_function'].get(p, 0.0):.1f}" for r in res.values()) + " |")
     if args.json:
-        write_json(args.json, dict(meta=dict(machine_info(), steps=n, chunk=args.chunk, depth=args.depth, dt=DT), scenes=res))
+        meta = dict(machine_info(), steps=n, chunk=args.chunk, depth=args.depth, dt=DT)
+        write_json(args.json, dict(meta=meta, scenes=res))
 
 
 if __name__ == "__main__":

@@ -114,7 +114,8 @@ def solve_contacts(model, equations, state, params, dt, *, impulse=False, vn_tar
         # The last pass whose contacts all pushed (`_sound`): where the release-only passes
         # end with nothing pushing while held points sink (`_support_lost`), the step takes it.
         sound1 = _sound(model, layout, geom, nxt0, sol1)
-        good0 = jax.tree.map(lambda a, b: jnp.where(sound1, a, b), (nxt0, nsdir0, sol1), (mode0, state.contact_dir, sol0))
+        good0 = jax.tree.map(lambda a, b: jnp.where(sound1, a, b), (nxt0, nsdir0, sol1),
+                             (mode0, state.contact_dir, sol0))
         found0 = sound1 | _sound(model, layout, geom, mode0, sol0)
 
         def one(carry):

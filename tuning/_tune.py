@@ -578,4 +578,5 @@ def params_json(params) -> dict[str, float]:
     return all_fields(params)
 
 
-__all__ = ["NormalizedGradientDescent", "SOLVERS", "Stage", "TuneResult", "format_progress", "load_history", "params_json", "tune"]
+__all__ = ["NormalizedGradientDescent", "SOLVERS", "Stage", "TuneResult", "format_progress", "load_history",
+           "params_json", "tune"]
