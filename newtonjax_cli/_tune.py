@@ -124,18 +124,22 @@ def check_stability_args(args) -> None:
 def stability_verdict(rho, fd_gains, returns, lost, perturb):
     """`(stable, why)`: the multipliers (AD, on the section's tangent space) inside the unit
     circle, and the map itself agreeing: every finite-difference quotient |P(x + h v) -
-    P(x - h v)| / 2h (|v| = 1) below 1, and every return-map start ending closer to the
-    cycle than it began. The multipliers alone follow the strides' sequence of contact
+    P(x - h v)| / 2h (|v| = 1) below 1 (None: one of its two starts found no touch-down),
+    and every return-map start ending closer to the cycle than it began. The multipliers alone follow the strides' sequence of contact
     modes and transitions at the fixed point; where a perturbation changes that sequence
     the map jumps, the quotients and the returns show it, and the gait is not shown stable."""
     if not rho < 1:
         return False, f"not stable: spectral radius {rho:.4g} >= 1"
     if not fd_gains and not returns:
         return True, "stable by the multipliers alone (no FD or return-map check run)"
-    bad_fd = [k + 1 for k, g in enumerate(fd_gains) if not g < 1]
+    fd_gone = [k + 1 for k, g in enumerate(fd_gains) if g is None]
+    bad_fd = [k + 1 for k, g in enumerate(fd_gains) if g is not None and not g < 1]
     gone = [k + 1 for k, (d, l) in enumerate(zip(returns, lost)) if l is not None or not d[-1] < perturb]
-    if bad_fd or gone:
+    if fd_gone or bad_fd or gone:
         parts = []
+        if fd_gone:
+            parts.append(f"an FD start along direction(s) {', '.join(map(str, fd_gone))} found no next touch-down "
+                         "(the gait is lost to that small a perturbation)")
         if bad_fd:
             parts.append(f"the map is not smooth there: FD quotients >= 1 along direction(s) "
                          f"{', '.join(map(str, bad_fd))}")
@@ -157,6 +161,11 @@ def stability_report(data: dict, show: int = 12) -> str:
         text = " -> ".join(f"{d:.2e}" for d in dist)
         return text + (f" -> no touch-down at stride {lost}" if lost else "")
     returns = "; ".join(one_return(d, l) for d, l in zip(ret["distances"], ret["lost"]))
+    fd_lost = data.get("fd_lost") or [None] * len(data["fd_gains"])  # records before 2026-12-24 have none
+
+    def fd_text(values):
+        return ", ".join(f"{v:.2e}" if v is not None else f"no touch-down from {side or 'a start'}"
+                         for v, side in zip(values, fd_lost)) or "not run"
     lines = [f"newtonjax stability: {data['params'] or 'default parameters'} ({data['side']} foot touch-downs)",
              _table([("stride time", f"{data['stride_time']:.3f} s"),
                      ("periodicity residual |P(x) - x|", " -> ".join(f"{r:.3e}" for r in data["settle_residuals"])),
@@ -167,9 +176,8 @@ def stability_report(data: dict, show: int = 12) -> str:
                      ("spectral radius",
                       f"{rho:.4f} ({'inside the unit circle' if rho < 1 else 'NOT inside the unit circle'})"),
                      ("off the tangent space", f"{data['off_tangent']:.2e} of |dP/dx B|"),
-                     (f"FD check (rel. error of J v, h {data['fd_step']:g})",
-                      ", ".join(f"{e:.2e}" for e in data["fd_relative_errors"]) or "not run"),
-                     ("FD quotients |dP v| (|v| = 1)", ", ".join(f"{g:.2e}" for g in data["fd_gains"]) or "not run"),
+                     (f"FD check (rel. error of J v, h {data['fd_step']:g})", fd_text(data["fd_relative_errors"])),
+                     ("FD quotients |dP v| (|v| = 1)", fd_text(data["fd_gains"])),
                      (f"return map (start {ret['perturbation']:g} off)", returns or "not run"),
                      ("wall time", f"{data['wall_time']:.1f} s"),
                      ("verdict", data["verdict"])]),
@@ -258,13 +266,27 @@ def cmd_stability(args) -> int:
     # disturbance would leave them.
     def on_manifold(y):
         return smap.project(y, x_star, contacts=not args.free_contacts)
-    fd_rows, fd_gains = [], []
+    # An FD start from which a stride finds no touch-down is a result too: a gait lost to a
+    # perturbation of `--fd-step` is not stable. Its quotient and error are recorded as None
+    # and `fd_lost` says which side was lost.
+    fd_rows, fd_gains, fd_lost = [], [], []
     for k in range(args.fd_directions):
         c = rng.standard_normal(B.shape[1])
         c /= np.linalg.norm(c)
         v, h = B @ c, args.fd_step
-        fd = (np.asarray(stride(on_manifold(x_star + h * v), f"FD check, direction {k + 1}, +h")[0])
-              - np.asarray(stride(on_manifold(x_star - h * v), f"FD check, direction {k + 1}, -h")[0])) / (2 * h)
+        ends = {}
+        for side, sign in (("+h", 1.0), ("-h", -1.0)):
+            try:
+                ends[side] = np.asarray(stride(on_manifold(x_star + sign * h * v),
+                                               f"FD check, direction {k + 1}, {side}")[0])
+            except NoTouchdown:
+                break
+        fd_lost.append(None if len(ends) == 2 else ("+h" if not ends else "-h"))
+        if fd_lost[-1] is not None:
+            fd_rows.append(None)
+            fd_gains.append(None)
+            continue
+        fd = (ends["+h"] - ends["-h"]) / (2 * h)
         ad = JB @ c
         fd_rows.append(float(np.linalg.norm(fd - ad) / max(np.linalg.norm(ad), 1e-300)))
         fd_gains.append(float(np.linalg.norm(fd)))  # |v| = 1
@@ -297,7 +319,7 @@ def cmd_stability(args) -> int:
             "multipliers_real": [float(m.real) for m in mu],
             "multipliers_imag": [float(m.imag) for m in mu], "spectral_radius": rho,
             "linear_stable": rho < 1, "stable": verdict[0], "verdict": verdict[1],
-            "fd_relative_errors": fd_rows, "fd_gains": fd_gains, "fd_step": args.fd_step,
+            "fd_relative_errors": fd_rows, "fd_gains": fd_gains, "fd_step": args.fd_step, "fd_lost": fd_lost,
             "return_map": {"perturbation": args.perturb, "distances": returns, "lost": lost}, "wall_time": wall}
     save_json(js, data, force=args.force)
     plot_multipliers(mu, png, force=args.force)

@@ -583,6 +583,8 @@ def test_stability_report_reads_only_what_stability_json_holds():
     assert "+0.93000 +0.20000i" in text and "-0.50000" in text and "+0.10000" not in text  # show=2
     data["spectral_radius"] = 1.2
     assert "1.2000 (NOT inside the unit circle)" in stability_report(data)
+    data.update(fd_relative_errors=[None], fd_gains=[None], fd_lost=["-h"])
+    assert stability_report(data).count("no touch-down from -h") == 2
 
 
 def test_stability_verdict_needs_the_map_to_agree_with_its_multipliers():
@@ -599,6 +601,9 @@ def test_stability_verdict_needs_the_map_to_agree_with_its_multipliers():
     assert not stability_verdict(0.0025, [0.1], [[1e-4, 2e-4, 3e-4]], [None], 1e-4)[0]  # drifting away
     stable, why = stability_verdict(0.5, [], [], [], 1e-4)
     assert stable and "alone" in why
+    # An FD start lost to the perturbation (no next touch-down): its quotient is None.
+    stable, why = stability_verdict(0.0025, [0.1, None], *ok, 1e-4)
+    assert not stable and "direction(s) 2 found no next touch-down" in why and "not smooth" not in why
 
 
 class _LinearStrideMap:
@@ -630,7 +635,8 @@ class _LinearStrideMap:
         return x
 
 
-@pytest.mark.parametrize("gain, lose_at, stable", [(0.5, np.inf, True), (1.5, np.inf, False), (0.5, 5e-5, False)])
+@pytest.mark.parametrize("gain, lose_at, stable", [(0.5, np.inf, True), (1.5, np.inf, False), (0.5, 5e-5, False),
+                                                    (0.5, 5e-6, False)])
 def test_stability_command_end_to_end_on_a_stand_in_map(tmp_path, capsys, monkeypatch, gain, lose_at, stable):
     """The command's whole flow (template, settle, tangent Jacobian, FD and return checks,
     verdict, files, `--check`) on a linear map instead of the biped's minutes-long one."""
@@ -647,7 +653,12 @@ def test_stability_command_end_to_end_on_a_stand_in_map(tmp_path, capsys, monkey
     assert (out / "multipliers.png").stat().st_size > 0
     assert data["stable"] is stable and data["linear_stable"] is (gain < 1)
     assert data["multipliers_real"] == pytest.approx([gain] * 3) and data["stride_time"] == 1.25
-    assert data["fd_gains"] == pytest.approx([gain] * 2) and data["contacts_kept"] == [1, 2]
+    if lose_at < 1e-5:  # below --fd-step: every FD start's +h side is lost, and the command still reports
+        assert data["fd_lost"] == ["+h", "+h"] and data["fd_gains"] == [None, None]
+        assert "found no next touch-down" in data["verdict"] and "no touch-down from +h" in text
+    else:
+        assert data["fd_gains"] == pytest.approx([gain] * 2) and data["fd_lost"] == [None, None]
+    assert data["contacts_kept"] == [1, 2]
     assert data["section_dimension"] == 4 and data["tangent_dimension"] == 3
     if lose_at < 1:
         assert data["return_map"]["lost"] == [1, 1] and "not back closer" in data["verdict"]
