@@ -29,6 +29,41 @@ def _evaluate(objective, params, host_terms=()):
     return evaluate_loss(objective, params, host_terms)
 
 
+def _multi_start(cfg, quiet=False):
+    """The config's `[multi_start]`: the start and the candidates drawn around it, scored in
+    one compiled batch on the first stage's horizon; returns the best one's parameters and
+    the record kept in summary.json."""
+    import jax
+    import numpy as np
+
+    from tuning import best_finite, evaluate_batch, starts_around
+
+    ms, space = cfg.multi_start, cfg.space
+    objective = cfg.objective.with_steps(cfg.stages[0].n_steps)
+    z = starts_around(space, cfg.params0, ms["candidates"], jax.random.key(ms["seed"]), ms["spread"])
+    horizon = cfg.stages[0].n_steps * cfg.objective.scenario.dt
+    print(f"multi-start: {ms['candidates']} candidates (the start and {ms['candidates'] - 1} drawn around it, "
+          f"spread {ms['spread']:g}, seed {ms['seed']}) over {horizon:g} s, one compiled batch...", flush=True)
+    t0 = time.perf_counter()
+    losses, metrics = evaluate_batch(objective, space, z, loop=ms["loop"])
+    losses, metrics = np.asarray(losses), {k: np.asarray(v) for k, v in metrics.items()}
+    wall = time.perf_counter() - t0
+    best = best_finite(losses)
+    rows = []
+    for i in range(z.shape[0]):
+        values = space.as_dict(space.params(z[i]))
+        rows.append({"params": values, "loss": float(losses[i]) if np.isfinite(losses[i]) else None,
+                     "metrics": {k: float(v[i]) for k, v in metrics.items()}})
+        if not quiet:
+            mark = "  <- best" if i == best else ("  (the start)" if i == 0 else "")
+            print(f"  candidate {i:2d}  " + "  ".join(f"{k} {v:.5g}" for k, v in values.items())
+                  + f"  loss {losses[i]:.6g}{mark}", flush=True)
+    print(f"multi-start: {wall:.1f} s; tuning from candidate {best} (loss {losses[best]:.6g})", flush=True)
+    record = {"candidates": rows, "chosen": best, "spread": ms["spread"], "seed": ms["seed"],
+              "loop": ms["loop"], "horizon": horizon, "wall_time": wall}
+    return space.params(z[best]), record
+
+
 def cmd_tune(args) -> int:
     """Run a tune config; write params.json, history.json, loss.png, summary.json into --out."""
     from newtonjax._output import check_writable, save_json
@@ -52,7 +87,10 @@ def cmd_tune(args) -> int:
           f"{', '.join(cfg.space.names)}; horizons {', '.join(f'{s.n_steps * cfg.objective.scenario.dt:g} s' for s in cfg.stages)})",
           flush=True)
     t0 = time.perf_counter()
-    result = tune(cfg.objective, cfg.space, cfg.params0, solver=cfg.solver, stages=cfg.stages, rtol=cfg.rtol,
+    start, multi = cfg.params0, None
+    if cfg.multi_start and resume is None:
+        start, multi = _multi_start(cfg, quiet=args.quiet)
+    result = tune(cfg.objective, cfg.space, start, solver=cfg.solver, stages=cfg.stages, rtol=cfg.rtol,
                   atol=cfg.atol, autodiff=cfg.autodiff, progress=not args.quiet, key_metrics=names,
                   history_path=files["history.json"], resume=resume, simplex=cfg.simplex, step=cfg.step,
                   host_terms=cfg.host_terms)
@@ -63,6 +101,8 @@ def cmd_tune(args) -> int:
                "horizon": cfg.objective.scenario.seconds, "stop_reason": result.stop_reason,
                "iterations": result.iterations, "evaluations": result.evaluations, "wall_time": tune_time,
                "tuned": list(cfg.space.names)}
+    if multi is not None:
+        summary["multi_start"] = multi
     for label, params in (("before", cfg.params0), ("after", result.params)):
         loss, aux = evaluate(params)
         summary[label] = {"loss": float(loss), "metrics": {k: float(v) for k, v in aux["metrics"].items()},

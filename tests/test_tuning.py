@@ -337,6 +337,59 @@ def test_cli_tune_writes_params_history_plot_and_summary(tmp_path, capsys):
     assert "unknown metric 'tip_y'" in capsys.readouterr().err
 
 
+def test_cli_tune_multi_start_scores_the_start_and_draws_then_tunes_from_the_best(tmp_path, capsys):
+    """`[multi_start]`: the start is candidate 0, the draws around it are scored in one
+    batch on the first stage's horizon, each loss is the one the candidate scores alone
+    (up to the batch's rounding), and the tuning starts from the least. "before" stays the
+    config's start."""
+    import dataclasses
+
+    from newtonjax_cli._tune import _evaluate
+
+    spec = dict(ARM_CONFIG, problem=dict(ARM_CONFIG["problem"], seconds=0.05), solver={"name": "bfgs", "max_steps": 1},
+                multi_start={"candidates": 4, "spread": 1.0, "seed": 3})
+    lines = [f"[{k}]\n" + "".join(f"{n} = {_toml(v)}\n" for n, v in spec[k].items()) for k in spec]
+    cfg_path = tmp_path / "arm_ms.toml"
+    cfg_path.write_text("\n".join(lines))
+    out = tmp_path / "out"
+    assert main(["tune", str(cfg_path), "--out", str(out)]) == 0
+    text = capsys.readouterr()
+    summary = json.loads((out / "summary.json").read_text())
+    ms = summary["multi_start"]
+    assert len(ms["candidates"]) == 4 and ms["seed"] == 3 and ms["horizon"] == pytest.approx(0.05)
+    assert ms["candidates"][0]["params"]["reach_duration"] == pytest.approx(1.0)  # the start itself
+    assert summary["before"]["params"]["reach_duration"] == pytest.approx(1.0)
+    losses = [c["loss"] for c in ms["candidates"]]
+    assert len(set(losses)) == 4 and ms["chosen"] == int(np.argmin(losses))
+    cfg = config_from_dict(spec)
+    for c in ms["candidates"]:
+        alone = dataclasses.replace(cfg.params0, **{k: jnp.asarray(v) for k, v in c["params"].items()})
+        assert float(_evaluate(cfg.objective, alone)[0]) == pytest.approx(c["loss"], rel=1e-9)
+    history = json.loads((out / "history.json").read_text())["iterations"]
+    assert history[0]["params"] == pytest.approx(ms["candidates"][ms["chosen"]]["params"], rel=1e-9)
+    assert "<- best" in text.out and f"tuning from candidate {ms['chosen']}" in text.out
+
+
+def _toml(v):
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{k} = {_toml(x)}" for k, x in v.items()) + " }"
+    return f'"{v}"' if isinstance(v, str) else repr(v)
+
+
+def test_multi_start_config_errors_name_the_entry():
+    for spec, msg in (({"candidates": 0}, r"\[multi_start\] candidates must be positive"),
+                      ({"candidates": 2.5}, "candidates must be a whole number"),
+                      ({"spread": -1.0}, "spread must be positive"),
+                      ({"seed": -2}, "seed must be a whole number 0 or more"),
+                      ({"loop": "pmap"}, "loop must be one of auto, vmap, map"),
+                      ({"candidate": 4}, r"unknown keys \['candidate'\]")):
+        with pytest.raises(ValueError, match=msg):
+            config_from_dict(dict(ARM_CONFIG, multi_start=spec))
+    assert config_from_dict(ARM_CONFIG).multi_start is None
+    assert config_from_dict(dict(ARM_CONFIG, multi_start={})).multi_start == {
+        "candidates": 16, "spread": 1.0, "seed": 0, "loop": "auto"}
+
+
 def test_committed_configs_load():
     import pathlib
 
@@ -359,6 +412,11 @@ def test_committed_configs_load():
     assert crouch_bfgs.stop_at_fall and crouch_bfgs.truncate and crouch_bfgs.checkpoint == 500
     stable = load_config(root / "tune_walk_stable.toml")  # the return probe from its second stage
     assert len(stable.stages) == 2 and [t.from_stage for t in stable.host_terms] == [1]
+    whole = load_config(root / "tune_walk_time_in_air_20s.toml")  # the loss over the whole 20 s walk
+    ms = load_config(root / "tune_walk_time_in_air_20s_ms.toml")  # the same, a multi-start first
+    assert [s.n_steps for s in whole.stages] == [20000] and whole.objective.scenario.stop_at_fall
+    assert whole.multi_start is None and ms.multi_start == {"candidates": 16, "spread": 2.0, "seed": 0, "loop": "auto"}
+    assert ms.params0 == whole.params0 == load_config(root / "tune_walk_time_in_air.toml").params0
 
 
 def test_anchored_rollout_has_the_plain_value_and_the_derivatives_through_every_chunk():

@@ -17,9 +17,11 @@ result = tuning.tune(objective, space, solver="bfgs", max_steps=10, history_path
 
 from . import metrics as metrics
 from ._batch import batch_sharding as batch_sharding
+from ._batch import best_finite as best_finite
 from ._batch import evaluate_batch as evaluate_batch
 from ._batch import multi_start as multi_start
 from ._batch import sample_unconstrained as sample_unconstrained
+from ._batch import starts_around as starts_around
 from ._objective import METRICS as METRICS
 from ._objective import Objective as Objective
 from ._objective import Term as Term

@@ -77,6 +77,23 @@ def sample_unconstrained(space: ParamSpace, n: int, key, spread: float = 1.5):
     return centre + spread * jax.random.normal(key, (n, space.size))
 
 
+def starts_around(space: ParamSpace, params0, n: int, key, spread: float = 1.0):
+    """`n` unconstrained starts (n, size): `params0` itself first, then `n - 1` drawn normal
+    around it with standard deviation `spread` (what `newtonjax tune`'s `[multi_start]`
+    section evaluates: a search that begins at the given start and looks around it)."""
+    if n < 1:
+        raise ValueError(f"n must be at least 1, got {n}")
+    z0 = space.unconstrained(params0)
+    return jnp.concatenate([z0[None], z0 + spread * jax.random.normal(key, (n - 1, space.size))])
+
+
+def best_finite(losses) -> int:
+    """Index of the least finite loss of a batch (a rollout that blew up counts as worst);
+    0 when none is finite."""
+    losses = np.asarray(losses, float)
+    return int(np.argmin(np.where(np.isfinite(losses), losses, np.inf)))
+
+
 def multi_start(objective: Objective, space: ParamSpace, z_batch, *, keep: int = 1, devices=None,
                 loop: str = "auto", **tune_kwargs):
     """Evaluate a batch of starts (`evaluate_batch`, with its `loop`), then `tune` from the
@@ -93,4 +110,4 @@ def multi_start(objective: Objective, space: ParamSpace, z_batch, *, keep: int =
     return results, losses
 
 
-__all__ = ["batch_sharding", "evaluate_batch", "multi_start", "sample_unconstrained"]
+__all__ = ["batch_sharding", "best_finite", "evaluate_batch", "multi_start", "sample_unconstrained", "starts_around"]

@@ -41,6 +41,12 @@ simplex = 0.5          # nelder_mead only: initial step along each unconstrained
 # weight = 1.0         # adds weight * mean log(1 + |P(x + d) - P(x)| / perturb) to the loss
 # from_stage = 0       # the first stage it is added in (0: all)
 
+# [multi_start]        # optional: before tuning, one compiled batch (`tuning.evaluate_batch`) scores
+# candidates = 16      # the start and 15 starts drawn around it (`tuning.starts_around`) on the first
+# spread = 1.0         # stage's horizon; the tuning starts from the best. spread: the draws' standard
+# seed = 0             # deviation in the unconstrained coordinates
+# loop = "auto"        # auto | vmap | map (`evaluate_batch`'s)
+
 [[stages]]             # horizon continuation (optional)
 seconds = 1.0
 max_steps = 5
@@ -63,7 +69,8 @@ from ._rollout import Rollout, Scenario
 from ._space import Bounded, ParamSpace
 from ._tune import SOLVERS, Stage
 
-SECTIONS = ("problem", "start", "params", "objective", "solver", "stages", "verify", "probe")
+SECTIONS = ("problem", "start", "params", "objective", "solver", "stages", "verify", "probe", "multi_start")
+MULTI_START_KEYS = ("candidates", "spread", "seed", "loop")
 PROBE_KEYS = ("side", "strides", "directions", "perturb", "max_stride", "seed", "weight", "from_stage")
 
 
@@ -131,6 +138,7 @@ class TuneConfig:
     simplex: float | None = None
     host_terms: tuple = ()
     step: float | None = None
+    multi_start: dict | None = None
 
 
 def _err(path, where, msg):
@@ -278,10 +286,32 @@ def config_from_dict(data: Mapping, path="<config>") -> TuneConfig:
     if host_terms and host_terms[0].from_stage >= len(stages):
         raise _err(path, "probe", f"from_stage {host_terms[0].from_stage} is past the last of the "
                                   f"{len(stages)} stage(s)")
+    ms = None if "multi_start" not in data else _multi_start(path, data["multi_start"])
     return TuneConfig(pathlib.Path(path), name, Objective(scenario, terms), space, params0, solver, max_steps,
                       _number(path, "solver", "rtol", sol.get("rtol", 1e-5), positive=True),
                       _number(path, "solver", "atol", sol.get("atol", 1e-6), positive=True), autodiff, tuple(stages),
-                      vs, dict(data), simplex, host_terms, step)
+                      vs, dict(data), simplex, host_terms, step, ms)
+
+
+def _multi_start(path, spec):
+    """The `[multi_start]` section: `{candidates, spread, seed, loop}`, checked."""
+    from ._batch import LOOPS
+
+    if not isinstance(spec, Mapping):
+        raise _err(path, "multi_start", f"must be a table, got {spec!r}")
+    extra = set(spec) - set(MULTI_START_KEYS)
+    if extra:
+        raise _err(path, "multi_start", f"unknown keys {sorted(extra)} (allowed: {', '.join(MULTI_START_KEYS)})")
+    loop = spec.get("loop", "auto")
+    if loop not in LOOPS:
+        raise _err(path, "multi_start", f"loop must be one of {', '.join(LOOPS)}, not {loop!r}")
+    seed = spec.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise _err(path, "multi_start", f"seed must be a whole number 0 or more, got {seed!r}")
+    return {"candidates": _number(path, "multi_start", "candidates", spec.get("candidates", 16), positive=True,
+                                  integer=True),
+            "spread": _number(path, "multi_start", "spread", spec.get("spread", 1.0), positive=True),
+            "seed": seed, "loop": loop}
 
 
 def _probe(path, spec, name, solver, program, dt, pushes):
