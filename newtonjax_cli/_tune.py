@@ -165,9 +165,10 @@ def stability_verdict(rho, fd_gains, returns, lost, perturb):
     """`(stable, why)`: the multipliers (AD, on the section's tangent space) inside the unit
     circle, and the map itself agreeing: every finite-difference quotient |P(x + h v) -
     P(x - h v)| / 2h (|v| = 1) below 1 (None: one of its two starts found no touch-down),
-    and every return-map start ending closer to the cycle than it began. The multipliers alone follow the strides' sequence of contact
-    modes and transitions at the fixed point; where a perturbation changes that sequence
-    the map jumps, the quotients and the returns show it, and the gait is not shown stable."""
+    and every return-map start ending closer to the cycle than it began. The multipliers
+    alone follow the strides' sequence of contact modes and transitions at the fixed point;
+    where a perturbation changes that sequence the map jumps, the quotients and the
+    returns show it, and the gait is not shown stable."""
     if not rho < 1:
         return False, f"not stable: spectral radius {rho:.4g} >= 1"
     if not fd_gains and not returns:

@@ -345,12 +345,30 @@ def test_cli_tune_multi_start_scores_the_start_and_draws_then_tunes_from_the_bes
     import dataclasses
 
     from newtonjax_cli._tune import _evaluate
+    from tuning._config import load_config
 
-    spec = dict(ARM_CONFIG, problem=dict(ARM_CONFIG["problem"], seconds=0.05), solver={"name": "bfgs", "max_steps": 1},
-                multi_start={"candidates": 4, "spread": 1.0, "seed": 3})
-    lines = [f"[{k}]\n" + "".join(f"{n} = {_toml(v)}\n" for n, v in spec[k].items()) for k in spec]
     cfg_path = tmp_path / "arm_ms.toml"
-    cfg_path.write_text("\n".join(lines))
+    cfg_path.write_text(textwrap.dedent("""
+        [problem]
+        name = "arm"
+        dt = 0.002
+        seconds = 0.05
+        [start]
+        reach_duration = 1.0
+        [params]
+        reach_duration = { lower = 0.1, upper = 3.0 }
+        tracking = { lower = 0.005, upper = 0.5 }
+        [objective]
+        x = { metric = "tip_x", target = 0.3, scale = 0.1 }
+        z = { metric = "tip_z", target = -0.3, scale = 0.1 }
+        [solver]
+        name = "bfgs"
+        max_steps = 1
+        [multi_start]
+        candidates = 4
+        spread = 1.0
+        seed = 3
+    """))
     out = tmp_path / "out"
     assert main(["tune", str(cfg_path), "--out", str(out)]) == 0
     text = capsys.readouterr()
@@ -361,19 +379,13 @@ def test_cli_tune_multi_start_scores_the_start_and_draws_then_tunes_from_the_bes
     assert summary["before"]["params"]["reach_duration"] == pytest.approx(1.0)
     losses = [c["loss"] for c in ms["candidates"]]
     assert len(set(losses)) == 4 and ms["chosen"] == int(np.argmin(losses))
-    cfg = config_from_dict(spec)
+    cfg = load_config(cfg_path)
     for c in ms["candidates"]:
         alone = dataclasses.replace(cfg.params0, **{k: jnp.asarray(v) for k, v in c["params"].items()})
         assert float(_evaluate(cfg.objective, alone)[0]) == pytest.approx(c["loss"], rel=1e-9)
     history = json.loads((out / "history.json").read_text())["iterations"]
     assert history[0]["params"] == pytest.approx(ms["candidates"][ms["chosen"]]["params"], rel=1e-9)
     assert "<- best" in text.out and f"tuning from candidate {ms['chosen']}" in text.out
-
-
-def _toml(v):
-    if isinstance(v, dict):
-        return "{ " + ", ".join(f"{k} = {_toml(x)}" for k, x in v.items()) + " }"
-    return f'"{v}"' if isinstance(v, str) else repr(v)
 
 
 def test_multi_start_config_errors_name_the_entry():

@@ -87,11 +87,17 @@ def starts_around(space: ParamSpace, params0, n: int, key, spread: float = 1.0):
     return jnp.concatenate([z0[None], z0 + spread * jax.random.normal(key, (n - 1, space.size))])
 
 
+def _by_loss(losses):
+    """Indices of a batch, least loss first; a non-finite loss (a rollout that blew up)
+    counts as worst."""
+    losses = np.asarray(losses, float)
+    return np.argsort(np.where(np.isfinite(losses), losses, np.inf), kind="stable")
+
+
 def best_finite(losses) -> int:
     """Index of the least finite loss of a batch (a rollout that blew up counts as worst);
     0 when none is finite."""
-    losses = np.asarray(losses, float)
-    return int(np.argmin(np.where(np.isfinite(losses), losses, np.inf)))
+    return int(_by_loss(losses)[0])
 
 
 def multi_start(objective: Objective, space: ParamSpace, z_batch, *, keep: int = 1, devices=None,
@@ -104,7 +110,7 @@ def multi_start(objective: Objective, space: ParamSpace, z_batch, *, keep: int =
 
     losses, _ = evaluate_batch(objective, space, z_batch, devices=devices, loop=loop)
     losses = np.asarray(losses)
-    order = np.argsort(np.where(np.isfinite(losses), losses, np.inf))[:keep]
+    order = _by_loss(losses)[:keep]
     results = [tune(objective, space, space.params(jnp.asarray(z_batch)[i]), **tune_kwargs) for i in order]
     results.sort(key=lambda r: r.loss if np.isfinite(r.loss) else np.inf)
     return results, losses
